@@ -85,3 +85,23 @@ class GroundTruth:
 
     stamp_ns: int
     world_T_body: Transform
+
+
+class LinkObserver:
+    """Receives everything that crosses the drone link, as it happens (the flight log is one).
+
+    Called from the driver's threads: implementations must be thread-safe and quick. The default
+    methods do nothing, so an observer overrides only what it records.
+    """
+
+    def on_command(self, record: CommandRecord) -> None:  # one finished exchange
+        pass
+
+    def on_state(self, stamp_ns: int, raw: bytes, state: TelloState | None) -> None:  # None: unparsable
+        pass
+
+    def on_access_unit(self, unit: AccessUnit) -> None:  # reassembled H.264, before decoding
+        pass
+
+    def on_ground_truth(self, truth: GroundTruth) -> None:  # simulator only
+        pass

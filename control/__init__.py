@@ -1,0 +1,1 @@
+"""control: the flight controller process (PID and target table from the thesis). Arrives with its issue."""

@@ -1,0 +1,62 @@
+"""The ``tellonav`` command. Each room registers its own subcommands; this module only dispatches.
+
+A subcommand module exposes ``register(subparsers)`` which adds parsers whose ``func`` attribute
+takes the parsed arguments and returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from tellonav.errors import TellonavError
+
+# Modules that add subcommands, in the order ``tellonav --help`` lists them.
+SUBCOMMAND_MODULES = (
+    "tellonav.sim.cli",
+    "tellonav.tello.cli",
+    "tellonav.log.cli",
+    "slam.cli",
+    "tellonav.demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tellonav",
+        description="Marker SLAM and autonomous flight for the Tello, with a simulated Tello.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMAND_MODULES:
+        if importlib.util.find_spec(name) is None:
+            continue
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(func(args) or 0)
+    except TellonavError as e:
+        print(f"tellonav: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("tellonav: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
