@@ -1,0 +1,1 @@
+"""slam: marker detection, the iSAM2 estimator, the live pose service and offline map building."""
