@@ -79,7 +79,11 @@ def load_camera(path: str | Path) -> CameraModel:
         dist: tuple[float, ...] = (0.0,) * 5
     else:
         raw = f.data[dist_key]
-        flat = Fields(raw, src, dist_key, f._line_of(dist_key)).floats("data") if isinstance(raw, dict) else f.floats(dist_key)
+        flat = (
+            Fields(raw, src, dist_key, f._line_of(dist_key)).floats("data")
+            if isinstance(raw, dict)
+            else f.floats(dist_key)
+        )
         if len(flat) not in (4, 5, 8, 12, 14):
             f.fail(f"expected 4, 5, 8, 12 or 14 coefficients, got {len(flat)}", dist_key)
         dist = tuple(flat)

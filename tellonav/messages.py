@@ -12,7 +12,7 @@ Sign conventions (the driver converts to these from the Tello's own):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -42,7 +42,7 @@ class TelloState:
     mission_pad_rpy_rad: tuple[float, float, float] | None = None
 
 
-class CommandOutcome(str, Enum):
+class CommandOutcome(StrEnum):
     OK = "ok"  # the drone said ok, or answered a read command with a value
     REJECTED = "rejected"  # error / out of range / unknown command
     TIMEOUT = "timeout"
