@@ -1,0 +1,201 @@
+"""The SLAM service's messages on the wire: UTF-8 JSON objects, each with ``schema`` and ``version``.
+
+Pure encoding and decoding; no sockets. Every message is one JSON object:
+
+``tellonav/<drone>/pose`` — ``{"schema": "tellonav.pose", "version": 1, "drone", "stamp_ns",
+"world_T_body": {"position_m": [x, y, z], "orientation_xyzw": [qx, qy, qz, qw]}, "world_T_cam": {…},
+"covariance_body": [36], "covariance_cam": [36], "markers_seen": [ids], "keyframe": bool,
+"reprojection_rms_px", "latency_ms"}``. Covariances: row-major 6x6, rotation (rad) then translation (m),
+a right perturbation (in the body / camera frame).
+
+``tellonav/<drone>/map`` — ``{"schema": "tellonav.map", "version": 1, "drone", "map_version",
+"origin_id", "dictionary", "anchored_at_origin", "markers": [{"id", "size_m", "position_m",
+"orientation_xyzw", "covariance": [36]}]}`` (``world_T_marker``; also answered as a queryable).
+
+``tellonav/<drone>/detections`` — ``{"schema": "tellonav.detections", "version": 1, "drone",
+"stamp_ns", "image_size": [w, h], "markers": [{"id", "size_m", "corners_px": [[x, y] x4]}],
+"rejected_near_border": [ids]}``.
+
+``tellonav/<drone>/health`` — ``{"schema": "tellonav.health", "version": 1, "drone", "stamp_ns",
+"status": "ok"|"searching"|"degraded"|"stopped", "message", "frames", "frames_localised",
+"latency_ms_median", "latency_ms_p99", "video_fps", "state_age_s"}``.
+
+A reader must check ``schema`` and reject a ``version`` it does not know.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from slam.types import FrameDetections, MapEstimate, MarkerEstimate, PoseEstimate
+from tellonav.errors import DecodeError
+from tellonav.geometry import Transform
+
+VERSION = 1
+
+
+def _pose_json(T: Transform) -> dict[str, list[float]]:
+    return {"position_m": [float(v) for v in T.t], "orientation_xyzw": [float(v) for v in T.quat_xyzw()]}
+
+
+def _pose_from(d: Any, field: str) -> Transform:
+    try:
+        return Transform.from_quat_xyzw(d["orientation_xyzw"], d["position_m"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecodeError(f"{field}: expected position_m and orientation_xyzw ({e})") from e
+
+
+def _cov_json(c: np.ndarray) -> list[float]:
+    return [float(v) if math.isfinite(v) else 0.0 for v in np.asarray(c, dtype=float).reshape(36)]
+
+
+def _cov_from(v: Any, field: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.size != 36:
+        raise DecodeError(f"{field}: expected 36 numbers, got {a.size}")
+    return a.reshape(6, 6)
+
+
+def _dump(obj: dict[str, Any]) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _load(data: bytes, schema: str) -> dict[str, Any]:
+    try:
+        obj = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DecodeError(f"{schema}: not JSON: {e}") from e
+    if not isinstance(obj, dict) or obj.get("schema") != schema:
+        got = obj.get("schema") if isinstance(obj, dict) else type(obj).__name__
+        raise DecodeError(f"expected schema {schema!r}, got {got!r}")
+    if obj.get("version") != VERSION:
+        raise DecodeError(f"{schema}: unsupported version {obj.get('version')!r} (this reader knows {VERSION})")
+    return obj
+
+
+def encode_pose(drone: str, est: PoseEstimate, latency_ms: float) -> bytes:
+    rms = est.reprojection_rms_px
+    return _dump({
+        "schema": "tellonav.pose", "version": VERSION, "drone": drone, "stamp_ns": int(est.stamp_ns),
+        "world_T_body": _pose_json(est.world_T_body), "world_T_cam": _pose_json(est.world_T_cam),
+        "covariance_body": _cov_json(est.covariance_body), "covariance_cam": _cov_json(est.covariance_cam),
+        "markers_seen": [int(i) for i in est.markers_seen], "keyframe": bool(est.keyframe),
+        "reprojection_rms_px": float(rms) if math.isfinite(rms) else None, "latency_ms": float(latency_ms),
+    })
+
+
+@dataclass(frozen=True)
+class PoseMessage:
+    drone: str
+    estimate: PoseEstimate
+    latency_ms: float
+
+
+def decode_pose(data: bytes) -> PoseMessage:
+    o = _load(data, "tellonav.pose")
+    try:
+        rms = o.get("reprojection_rms_px")
+        est = PoseEstimate(
+            stamp_ns=int(o["stamp_ns"]),
+            world_T_body=_pose_from(o["world_T_body"], "world_T_body"),
+            world_T_cam=_pose_from(o["world_T_cam"], "world_T_cam"),
+            covariance_body=_cov_from(o["covariance_body"], "covariance_body"),
+            covariance_cam=_cov_from(o["covariance_cam"], "covariance_cam"),
+            markers_seen=tuple(int(i) for i in o["markers_seen"]),
+            keyframe=bool(o["keyframe"]),
+            reprojection_rms_px=float("nan") if rms is None else float(rms),
+        )
+        return PoseMessage(str(o["drone"]), est, float(o["latency_ms"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecodeError(f"tellonav.pose: missing or bad field: {e}") from e
+
+
+def encode_map(drone: str, m: MapEstimate) -> bytes:
+    return _dump({
+        "schema": "tellonav.map", "version": VERSION, "drone": drone, "map_version": int(m.version),
+        "origin_id": int(m.origin_id), "dictionary": m.dictionary, "anchored_at_origin": m.anchored_at_origin,
+        "markers": [
+            {"id": int(k.marker_id), "size_m": float(k.size_m), **_pose_json(k.world_T_marker),
+             "covariance": _cov_json(k.covariance)}
+            for k in m.markers
+        ],
+    })
+
+
+def decode_map(data: bytes) -> MapEstimate:
+    o = _load(data, "tellonav.map")
+    try:
+        markers = tuple(
+            MarkerEstimate(int(k["id"]), float(k["size_m"]), _pose_from(k, f"markers[{i}]"),
+                           _cov_from(k["covariance"], f"markers[{i}].covariance"))
+            for i, k in enumerate(o["markers"])
+        )
+        return MapEstimate(int(o["origin_id"]), str(o["dictionary"]), markers, int(o["map_version"]),
+                           bool(o["anchored_at_origin"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecodeError(f"tellonav.map: missing or bad field: {e}") from e
+
+
+def encode_detections(drone: str, frame: FrameDetections) -> bytes:
+    return _dump({
+        "schema": "tellonav.detections", "version": VERSION, "drone": drone, "stamp_ns": int(frame.stamp_ns),
+        "image_size": [int(frame.image_size[0]), int(frame.image_size[1])],
+        "markers": [
+            {"id": int(d.marker_id), "size_m": float(d.size_m),
+             "corners_px": [[float(x), float(y)] for x, y in np.asarray(d.corners_px).reshape(4, 2)]}
+            for d in frame.detections
+        ],
+        "rejected_near_border": [int(i) for i in frame.rejected_near_border],
+    })
+
+
+def decode_detections(data: bytes) -> dict[str, Any]:
+    """Detections as the checked JSON object (corners only; the PnP candidates stay in the service)."""
+    return _load(data, "tellonav.detections")
+
+
+@dataclass(frozen=True)
+class Health:
+    drone: str
+    stamp_ns: int
+    status: str  # ok | searching | degraded | stopped
+    message: str
+    frames: int
+    frames_localised: int
+    latency_ms_median: float
+    latency_ms_p99: float
+    video_fps: float
+    state_age_s: float | None
+
+
+def encode_health(h: Health) -> bytes:
+    def fin(v: float | None) -> float | None:
+        return None if v is None or not math.isfinite(v) else float(v)
+
+    return _dump({
+        "schema": "tellonav.health", "version": VERSION, "drone": h.drone, "stamp_ns": int(h.stamp_ns),
+        "status": h.status, "message": h.message, "frames": h.frames, "frames_localised": h.frames_localised,
+        "latency_ms_median": fin(h.latency_ms_median), "latency_ms_p99": fin(h.latency_ms_p99),
+        "video_fps": fin(h.video_fps), "state_age_s": fin(h.state_age_s),
+    })
+
+
+def decode_health(data: bytes) -> Health:
+    o = _load(data, "tellonav.health")
+    try:
+        nan = float("nan")
+        return Health(
+            str(o["drone"]), int(o["stamp_ns"]), str(o["status"]), str(o["message"]), int(o["frames"]),
+            int(o["frames_localised"]),
+            nan if o["latency_ms_median"] is None else float(o["latency_ms_median"]),
+            nan if o["latency_ms_p99"] is None else float(o["latency_ms_p99"]),
+            nan if o["video_fps"] is None else float(o["video_fps"]),
+            None if o["state_age_s"] is None else float(o["state_age_s"]),
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecodeError(f"tellonav.health: missing or bad field: {e}") from e
