@@ -1,0 +1,294 @@
+"""Tello state packets (UDP port 8890): a pure parser and a receiving thread.
+
+SDK 1.3 packet (ASCII, ``;``-terminated pairs, usually followed by ``\\r\\n``)::
+
+    pitch:3;roll:-1;yaw:0;vgx:0;vgy:0;vgz:0;templ:50;temph:54;tof:10;h:0;bat:51;baro:147.94;time:0;
+    agx:54.00;agy:28.00;agz:-1004.00;
+
+SDK 2.0 prefixes the mission-pad fields ``mid:-1;x:0;y:0;z:0;mpry:0,0,0;``.
+
+Conversions (exactly those of ``tellonav.messages``' docstring; forward-left-up, SI): attitude degrees ->
+radians with ``roll = roll``, ``pitch = -pitch``, ``yaw = -yaw``; ``velocity = (vgx, -vgy, -vgz) / 10`` m/s
+(dm/s); ``accel = (agx, -agy, -agz) * g / 1000`` m/s² (mg); ``tof`` and ``h`` cm -> m; ``bat`` percent ->
+fraction; ``time`` seconds; ``templ``/``temph`` °C. ``baro`` is taken as metres: the SDK document says
+cm, but real packets read e.g. ``147.94``, which is plainly a pressure altitude in metres. Mission pad
+(SDK 2.0, only when ``mid`` >= 1): ``x, y, z`` cm -> m in the pad's axes; ``mpry`` is pitch,roll,yaw in
+degrees, returned as (roll, pitch, yaw) radians with the same sign flips as the attitude.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from tellonav.errors import DecodeError, WorkerFailed
+from tellonav.messages import LinkObserver, TelloState
+from tellonav.tello.udp import bind_udp
+
+log = logging.getLogger(__name__)
+
+_G_PER_MG = 9.80665 / 1000.0
+_REQUIRED = (
+    "pitch", "roll", "yaw", "vgx", "vgy", "vgz", "templ", "temph", "tof", "h", "bat", "baro", "time",
+    "agx", "agy", "agz",
+)  # fmt: skip
+_MISSION = ("mid", "x", "y", "z", "mpry")
+
+
+class StateRejectReason(StrEnum):
+    EMPTY = "empty"
+    BINARY = "binary"  # not ASCII, e.g. the 0xCC-framed binary packets some firmwares send
+    TRUNCATED = "truncated"  # does not end with a complete ``key:value;`` pair
+    MALFORMED = "malformed"  # a part without ``key:value`` shape, or a duplicated key
+    MISSING_FIELD = "missing_field"
+    BAD_VALUE = "bad_value"  # a value that is not a finite number (or out of its range)
+
+
+class StateParseError(DecodeError):
+    """A state packet could not be parsed; ``reason`` says why (a StateRejectReason)."""
+
+    def __init__(self, reason: StateRejectReason, detail: str) -> None:
+        super().__init__(f"state packet rejected ({reason}): {detail}")
+        self.reason = reason
+
+
+def _float(fields: dict[str, str], key: str) -> float:
+    return _num(key, fields[key])
+
+
+def _num(key: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise StateParseError(StateRejectReason.BAD_VALUE, f"{key}:{text!r}") from None
+    if not math.isfinite(v):
+        raise StateParseError(StateRejectReason.BAD_VALUE, f"{key}:{text!r}")
+    return v
+
+
+def parse_state(raw: bytes, stamp_ns: int) -> TelloState:
+    """Parse one state packet (SDK 1.3 or 2.0) into a TelloState stamped ``stamp_ns``.
+
+    Raises StateParseError (a DecodeError) with a ``reason`` for empty, binary (e.g. starting with
+    0xCC), truncated, malformed, incomplete or non-numeric packets. Unknown extra keys are ignored.
+    """
+    if not raw:
+        raise StateParseError(StateRejectReason.EMPTY, "empty packet")
+    if raw[0] == 0xCC:
+        raise StateParseError(StateRejectReason.BINARY, f"binary packet starting 0x{raw[:4].hex()}")
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        raise StateParseError(StateRejectReason.BINARY, f"non-ASCII packet {raw[:16]!r}") from None
+    text = text.strip()
+    if not text:
+        raise StateParseError(StateRejectReason.EMPTY, "whitespace-only packet")
+    if not text.isprintable():
+        raise StateParseError(StateRejectReason.BINARY, f"control characters in {text[:32]!r}")
+    if not text.endswith(";"):
+        # A real packet ends every pair with ';': a cut one may end mid-number and still parse as one.
+        raise StateParseError(StateRejectReason.TRUNCATED, f"no final ';' in {text[-24:]!r}")
+    fields: dict[str, str] = {}
+    for part in text[:-1].split(";"):
+        key, sep, value = part.partition(":")
+        if not sep or not key or key in fields:
+            raise StateParseError(StateRejectReason.MALFORMED, f"part {part!r}")
+        fields[key] = value
+    missing = [k for k in _REQUIRED if k not in fields]
+    if missing:
+        raise StateParseError(StateRejectReason.MISSING_FIELD, f"missing {', '.join(missing)}")
+
+    bat = _float(fields, "bat")
+    if not 0.0 <= bat <= 100.0:
+        raise StateParseError(StateRejectReason.BAD_VALUE, f"bat:{fields['bat']}")
+    sdk = "1.3"
+    pad_id = -1
+    pad_pos: tuple[float, float, float] | None = None
+    pad_rpy: tuple[float, float, float] | None = None
+    if "mid" in fields:
+        absent = [k for k in _MISSION if k not in fields]
+        if absent:
+            raise StateParseError(StateRejectReason.MISSING_FIELD, f"SDK 2.0 packet missing {', '.join(absent)}")
+        sdk = "2.0"
+        pad_id = int(_float(fields, "mid"))
+        mpry = fields["mpry"].split(",")
+        if len(mpry) != 3:
+            raise StateParseError(StateRejectReason.BAD_VALUE, f"mpry:{fields['mpry']!r}")
+        mp, mr, my = (_num("mpry", s) for s in mpry)
+        px, py, pz = _float(fields, "x"), _float(fields, "y"), _float(fields, "z")
+        if pad_id >= 1:
+            pad_pos = (px / 100.0, py / 100.0, pz / 100.0)
+            pad_rpy = (math.radians(mr), -math.radians(mp), -math.radians(my))
+
+    return TelloState(
+        stamp_ns=stamp_ns,
+        sdk=sdk,
+        roll_rad=math.radians(_float(fields, "roll")),
+        pitch_rad=-math.radians(_float(fields, "pitch")),
+        yaw_rad=-math.radians(_float(fields, "yaw")),
+        velocity_mps=(_float(fields, "vgx") / 10.0, -_float(fields, "vgy") / 10.0, -_float(fields, "vgz") / 10.0),
+        accel_mps2=(
+            _float(fields, "agx") * _G_PER_MG,
+            -_float(fields, "agy") * _G_PER_MG,
+            -_float(fields, "agz") * _G_PER_MG,
+        ),
+        tof_m=_float(fields, "tof") / 100.0,
+        height_m=_float(fields, "h") / 100.0,
+        baro_m=_float(fields, "baro"),
+        battery_frac=bat / 100.0,
+        flight_time_s=_float(fields, "time"),
+        temp_low_c=_float(fields, "templ"),
+        temp_high_c=_float(fields, "temph"),
+        mission_pad_id=pad_id,
+        mission_pad_position_m=pad_pos,
+        mission_pad_rpy_rad=pad_rpy,
+    )
+
+
+@dataclass(frozen=True)
+class StateStats:
+    """Counters of a StateReceiver. ``rejected`` maps each reason to its count (a snapshot copy)."""
+
+    received: int  # packets from the drone's address
+    parsed: int
+    foreign: int  # packets from another address, dropped before parsing
+    rejected: dict[StateRejectReason, int] = field(default_factory=dict)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+
+class StateReceiver:
+    """Receives state packets on ``local_addr`` in a thread, keeping the newest parsed TelloState.
+
+    Only packets from ``drone_ip`` are accepted (None accepts any sender). Every accepted packet goes to
+    ``observer.on_state(stamp_ns, raw, state or None)``; bad input is counted, never fatal. A socket error
+    ends the thread and is re-raised (as WorkerFailed) by ``check()``. ``clock`` gives monotonic ns.
+    """
+
+    def __init__(
+        self,
+        drone_ip: str | None,
+        local_addr: tuple[str, int] = ("0.0.0.0", 8890),
+        observer: LinkObserver | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self._drone_ip = drone_ip
+        self._observer = observer
+        self._clock = clock
+        self._sock = bind_udp(local_addr, "state")
+        self._sock.settimeout(0.1)
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._latest: TelloState | None = None
+        self._received = 0
+        self._parsed = 0
+        self._foreign = 0
+        self._rejected: dict[StateRejectReason, int] = {}
+        self._error: BaseException | None = None
+        self._observer_error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="tello-state", daemon=True)
+        self._thread.start()
+
+    @property
+    def local_addr(self) -> tuple[str, int]:
+        return self._sock.getsockname()
+
+    def latest(self) -> TelloState | None:
+        """The newest successfully parsed state, or None before the first one."""
+        with self._lock:
+            return self._latest
+
+    def wait_state(self, timeout_s: float, after_stamp_ns: int = -1) -> TelloState | None:
+        """Block until a state newer than ``after_stamp_ns`` arrives; None on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.stamp_ns <= after_stamp_ns:
+                self._raise_if_failed()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(min(left, 0.1))
+            return self._latest
+
+    def stats(self) -> StateStats:
+        with self._lock:
+            return StateStats(self._received, self._parsed, self._foreign, dict(self._rejected))
+
+    def check(self) -> None:
+        """Re-raise a failure of the receive thread (WorkerFailed, the cause attached)."""
+        with self._lock:
+            self._raise_if_failed()
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise WorkerFailed(f"state receiver failed: {self._error!r}") from self._error
+        if self._observer_error is not None:
+            raise WorkerFailed(f"state observer failed: {self._observer_error!r}") from self._observer_error
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    raw, addr = self._sock.recvfrom(4096)
+                except TimeoutError:
+                    continue
+                stamp_ns = self._clock()
+                self._handle(raw, addr[0], stamp_ns)
+        except OSError as e:
+            if not self._stop.is_set():  # closing the socket while receiving is the normal way out
+                log.error("state receiver stopped: %r", e)
+                with self._lock:
+                    self._error = e
+                    self._cond.notify_all()
+        except Exception as e:  # a bug here must surface through check(), not vanish with the thread
+            log.exception("state receiver crashed")
+            with self._lock:
+                self._error = e
+                self._cond.notify_all()
+
+    def _handle(self, raw: bytes, sender_ip: str, stamp_ns: int) -> None:
+        if self._drone_ip is not None and sender_ip != self._drone_ip:
+            with self._lock:
+                self._foreign += 1
+            return
+        state: TelloState | None
+        try:
+            state = parse_state(raw, stamp_ns)
+        except StateParseError as e:
+            state = None
+            with self._lock:
+                self._received += 1
+                self._rejected[e.reason] = self._rejected.get(e.reason, 0) + 1
+        else:
+            with self._lock:
+                self._received += 1
+                self._parsed += 1
+                self._latest = state
+                self._cond.notify_all()
+        if self._observer is not None:
+            try:
+                self._observer.on_state(stamp_ns, raw, state)
+            except Exception as e:  # an observer bug must not stop reception; check() reports it
+                log.exception("state observer failed")
+                with self._lock:
+                    if self._observer_error is None:
+                        self._observer_error = e
+
+    @property
+    def observer_error(self) -> BaseException | None:
+        """The first exception an observer raised (reception continued), or None."""
+        with self._lock:
+            return self._observer_error
