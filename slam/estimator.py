@@ -1,0 +1,602 @@
+"""Incremental marker SLAM on a factor graph (gtsam iSAM2). Pure: no I/O, no clock, no globals.
+
+Design (why):
+- Every observation is a C++ ``gtsam_unstable.ProjectionFactorPPPCal3DS2`` per marker corner: the marker
+  node holds ``marker_T_world``, the camera node ``world_T_cam``; the factor projects the corner (a Point3
+  in the marker's own frame, a constant held by a tight prior) through ``marker_T_world * world_T_cam``
+  with the camera's distortion. C++ factors linearise ~25x faster than a Python CustomFactor, which is
+  what keeps a keyframe update within a few ms. Each corner is its own 2-vector factor with a Huber
+  kernel in units of ``corner_sigma_px``, so one bad corner does not down-weight the other three.
+  Cameras whose distortion Cal3DS2 cannot hold (k3 != 0) get their corners undistorted first.
+- Nodes are KEYFRAMES only: a frame becomes one when a new marker is added, or when the camera is
+  farther than ``keyframe_translation_m`` / turned more than ``keyframe_rotation_deg`` from every
+  keyframe that saw all of the markers now in view. Hovering adds nothing, so the graph (and the update
+  cost) grows with the explored space, not with flight time.
+- Other frames are localised against the current map by PnP over the corners of every visible mapped
+  marker (OpenCV's iterative PnP from the best hypothesis), with a 6x6 covariance from the reprojection
+  Jacobian (map uncertainty not included).
+- IPPE ambiguity: the camera hypothesis of each (marker, candidate) pair is scored by how well it explains
+  every mapped marker in view, by agreement with gravity (state roll/pitch) and with the last pose; a new
+  marker's candidate must agree with the floor (if ``floor``) or be unambiguous by reprojection (ratio)
+  — otherwise the marker waits for a better view.
+- Optional factors: ``AttitudeFactorPose3`` (gravity from the state's roll/pitch) and a ToF height prior
+  on keyframes; the ``floor`` prior on every marker (attitude + z). ``use_velocity`` is accepted but not
+  implemented (see report).
+- ``batch_optimize`` rebuilds the graph with EVERY localised frame as a node and runs Levenberg-Marquardt
+  from the incremental solution.
+
+Frames: ``world`` is the origin marker's frame (floor mount) or that frame turned +90 deg about its x
+axis (wall mount). Until/unless the origin is seen the graph is anchored at the first marker seen (with
+the same mount); when the origin appears later all outputs are re-expressed in its frame.
+Covariances: 6x6, rotation then translation, right perturbation (see slam.types).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import gtsam
+import numpy as np
+
+from slam import factors as fx
+from slam.types import FrameDetections, MapEstimate, MarkerDetection, MarkerEstimate, PoseEstimate
+from tellonav.camera import CameraModel
+from tellonav.errors import ConfigError, EstimatorError
+from tellonav.geometry import Transform, adjoint, rot_x
+from tellonav.markers import marker_corners
+from tellonav.messages import TelloState
+
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator settings. Pixels, metres, radians (``_deg`` where it says so)."""
+
+    origin_id: int = 1
+    origin_mount: str = "floor"  # "floor" | "wall"
+    dictionary: str = "DICT_7X7_100"  # only recorded in the MapEstimate
+    corner_sigma_px: float = 1.0
+    huber_k: float = 1.5  # in sigmas; <= 0 disables the robust kernel
+    keyframe_translation_m: float = 0.15
+    keyframe_rotation_deg: float = 10.0
+    use_attitude: bool = True
+    attitude_sigma_rad: float = 0.03
+    use_tof: bool = False
+    tof_sigma_m: float = 0.03
+    use_velocity: bool = False
+    floor: bool = False
+    floor_z_m: float = 0.0
+    floor_sigma_rad: float = 0.002
+    floor_sigma_m: float = 0.002
+    anchor_sigma: float = 1e-4  # rad and m: the anchor marker's prior
+    max_reprojection_px: float = 4.0  # a mapped marker worse than this in PnP is left out of the frame
+    ambiguity_ratio: float = 1.5  # a new non-floor marker needs err(2nd)/err(best) above this
+    floor_tolerance_deg: float = 25.0  # a new floor marker's z must be this close to world up
+    gravity_weight_px_per_deg: float = 0.5
+    motion_weight_px_per_deg: float = 0.2
+    recent_ns: int = 500_000_000  # the last pose predicts the next for this long
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    prior_map: MapEstimate | None = None
+    keep_mapping: bool = True
+
+    def __post_init__(self) -> None:
+        if self.origin_mount not in ("floor", "wall"):
+            raise ConfigError(f"origin_mount must be 'floor' or 'wall', got {self.origin_mount!r}")
+        if not self.corner_sigma_px > 0:
+            raise ConfigError("corner_sigma_px must be > 0")
+        if self.keyframe_translation_m < 0 or self.keyframe_rotation_deg < 0:
+            raise ConfigError("keyframe thresholds must be >= 0")
+
+
+def mount_transform(mount: str) -> Transform:
+    """``world_T_marker`` of the origin marker: identity on the floor, +90 deg about x on a wall."""
+    return Transform.identity() if mount == "floor" else Transform(rot_x(math.pi / 2), np.zeros(3))
+
+
+@dataclass
+class _Frame:
+    """One frame's inputs and what the incremental estimator made of it (graph frame)."""
+
+    detections: FrameDetections
+    state: TelloState | None
+    internal_T_cam: Transform | None = None
+    used_ids: tuple[int, ...] = ()
+
+
+@dataclass
+class _Keyframe:
+    position: np.ndarray
+    axis: np.ndarray  # optical axis (cam z) in the graph frame
+    ids: frozenset[int]
+
+
+@dataclass
+class _Localised:
+    internal_T_cam: Transform
+    used: list[MarkerDetection]
+    rms_px: float
+    covariance: np.ndarray
+
+
+@dataclass
+class _Pending:
+    count: int = 0
+
+
+def pnp_covariance(
+    camera: CameraModel, cam_T_world: Transform, world_points: np.ndarray, sigma_px: float
+) -> np.ndarray:
+    """6x6 covariance of ``world_T_cam`` (right perturbation, camera frame) from reprojection Jacobians."""
+    p_c = cam_T_world.apply(world_points)
+    _, jac = cv2.projectPoints(p_c.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
+    jp = np.asarray(jac)[:, 3:6]  # d pixel / d point (camera frame), stacked (2N, 3)
+    n = p_c.shape[0]
+    J = np.empty((2 * n, 6))
+    for i in range(n):
+        x, y, z = p_c[i]
+        skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        # world_T_cam Exp(xi): p_c' = Exp(-xi) p_c ≈ p_c + [p_c]x w - v
+        J[2 * i : 2 * i + 2, :3] = jp[2 * i : 2 * i + 2] @ skew
+        J[2 * i : 2 * i + 2, 3:] = -jp[2 * i : 2 * i + 2]
+    info = J.T @ J / sigma_px**2
+    return np.linalg.inv(info + 1e-12 * np.eye(6))
+
+
+def reprojection_px(camera: CameraModel, cam_T_world: Transform, world_points: np.ndarray) -> np.ndarray:
+    """Distorted pixels (N, 2) of world points seen from ``cam_T_world``."""
+    px, _ = cv2.projectPoints(
+        np.asarray(world_points, dtype=np.float64).reshape(-1, 1, 3),
+        cam_T_world.rvec(),
+        cam_T_world.t,
+        camera.K,
+        camera.D,
+    )
+    return px.reshape(-1, 2)
+
+
+class MarkerSlam:
+    """Incremental marker SLAM. ``update`` per frame; ``current_map``; ``batch_optimize``."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        config: EstimatorConfig | None = None,
+        prior_map: MapEstimate | None = None,
+        keep_mapping: bool | None = None,
+    ) -> None:
+        self.camera = camera
+        self.config = config or EstimatorConfig()
+        self.prior_map = prior_map if prior_map is not None else self.config.prior_map
+        self.keep_mapping = self.config.keep_mapping if keep_mapping is None else keep_mapping
+        self._gcam = fx.GraphCamera(camera)
+        self._noise = fx.corner_noise(self.config.corner_sigma_px, self.config.huber_k)
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        params.relinearizeSkip = self.config.relinearize_skip
+        self._isam = gtsam.ISAM2(params)
+        self._mount = mount_transform(self.config.origin_mount)
+        # Graph frame ("internal"): the prior map's world, or the anchor marker's frame with the mount.
+        self._anchor_id: int | None = None
+        self._markers: dict[int, Transform] = {}  # internal_T_marker, refreshed after keyframe updates
+        self._sizes: dict[int, float] = {}
+        self._in_graph: set[int] = set()
+        self._keyframes: list[_Keyframe] = []
+        self._kf_of_marker: dict[int, list[int]] = {}
+        self._frames: list[_Frame] = []
+        self._pending: dict[int, _Pending] = {}
+        self._last: tuple[int, Transform] | None = None  # (stamp_ns, internal_T_cam)
+        self._map_version = 0
+        self._map_cache: MapEstimate | None = None
+        self._prior_cov: dict[int, np.ndarray] = {}
+        if self.prior_map is not None:
+            for m in self.prior_map.markers:
+                self._markers[m.marker_id] = m.world_T_marker
+                self._sizes[m.marker_id] = m.size_m
+                self._prior_cov[m.marker_id] = np.asarray(m.covariance, dtype=np.float64)
+
+    # ---------------------------------------------------------------------------------------------
+    @property
+    def map_version(self) -> int:
+        return self._map_version
+
+    @property
+    def anchored(self) -> bool:
+        return self.prior_map is not None or self._anchor_id is not None
+
+    @property
+    def keyframe_count(self) -> int:
+        return len(self._keyframes)
+
+    def world_T_internal(self) -> Transform:
+        """Graph frame to output world: identity unless anchored away from the (later seen) origin."""
+        if self.prior_map is not None or self._anchor_id in (None, self.config.origin_id):
+            return Transform.identity()
+        origin = self._markers.get(self.config.origin_id)
+        if origin is None:
+            return Transform.identity()
+        return self._mount * origin.inverse()
+
+    def anchored_at_origin(self) -> bool:
+        if self.prior_map is not None:
+            return self.prior_map.anchored_at_origin
+        return self.config.origin_id in self._markers
+
+    # ---------------------------------------------------------------------------------------------
+    def update(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:
+        """Process one frame; the camera/body pose in ``world``, or None while nothing anchors or locates it."""
+        rec = _Frame(frame, state)
+        self._frames.append(rec)
+        dets = [d for d in frame.detections if d.candidates]
+        if not dets:
+            return None
+        up_cam = self._up_cam(state)
+        if not self.anchored:
+            self._anchor(dets, up_cam)
+        loc = self._localise(frame.stamp_ns, dets, up_cam)
+        if loc is None:
+            return None
+        internal_T_cam = loc.internal_T_cam
+        new = self._new_markers(dets, internal_T_cam, {d.marker_id for d in loc.used})
+        keyframe = bool(new) or self._needs_keyframe(internal_T_cam, {d.marker_id for d in loc.used})
+        cov_cam = loc.covariance
+        isam_ms = 0.0
+        if keyframe:
+            internal_T_cam, cov_cam = self._add_keyframe(internal_T_cam, loc.used, new, state)
+        used = tuple(d.marker_id for d in loc.used) + tuple(d.marker_id for d, _ in new)
+        rec.internal_T_cam = internal_T_cam
+        rec.used_ids = used
+        self._last = (frame.stamp_ns, internal_T_cam)
+        W = self.world_T_internal()
+        world_T_cam = W * internal_T_cam
+        cam_T_body = self.camera.body_T_cam.inverse()
+        A = adjoint(self.camera.body_T_cam)
+        return PoseEstimate(
+            stamp_ns=frame.stamp_ns,
+            world_T_body=world_T_cam * cam_T_body,
+            world_T_cam=world_T_cam,
+            covariance_body=A @ cov_cam @ A.T,
+            covariance_cam=cov_cam,
+            markers_seen=tuple(sorted(used)),
+            keyframe=keyframe,
+            reprojection_rms_px=loc.rms_px,
+            extra={"isam_ms": isam_ms},
+        )
+
+    # ---------------------------------------------------------------------------------------------
+    def _up_cam(self, state: TelloState | None) -> np.ndarray | None:
+        if state is None:
+            return None
+        return fx.up_in_cam(state.roll_rad, state.pitch_rad, self.camera.body_T_cam)
+
+    def _anchor(self, dets: list[MarkerDetection], up_cam: np.ndarray | None) -> None:
+        by_id = {d.marker_id: d for d in dets}
+        d = by_id.get(self.config.origin_id)
+        if d is None:
+            d = min(dets, key=lambda x: x.candidates[0].reprojection_error_px)
+        self._anchor_id = d.marker_id
+        self._markers[d.marker_id] = self._mount
+        self._sizes[d.marker_id] = d.size_m
+
+    def _hypothesis_cost(
+        self, internal_T_cam: Transform, known: list[MarkerDetection], up_cam: np.ndarray | None, last: Transform | None
+    ) -> float:
+        cam_T_int = internal_T_cam.inverse()
+        errs = []
+        for d in known:
+            wp = self._markers[d.marker_id].apply(marker_corners(d.size_m))
+            if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
+                errs.append(1e3)
+                continue
+            px = reprojection_px(self.camera, cam_T_int, wp)
+            errs.append(float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1)))))
+        cost = float(np.median(errs))
+        if up_cam is not None:
+            pred = internal_T_cam.R.T @ _EZ
+            ang = math.degrees(math.acos(max(-1.0, min(1.0, float(pred @ up_cam)))))
+            cost += self.config.gravity_weight_px_per_deg * ang
+        if last is not None:
+            cost += self.config.motion_weight_px_per_deg * math.degrees(last.angle_to(internal_T_cam))
+        return cost
+
+    def _localise(self, stamp_ns: int, dets: list[MarkerDetection], up_cam: np.ndarray | None) -> _Localised | None:
+        known = [d for d in dets if d.marker_id in self._markers and self._sizes.get(d.marker_id, d.size_m) == d.size_m]
+        if not known:
+            return None
+        last = None
+        if self._last is not None and 0 <= stamp_ns - self._last[0] <= self.config.recent_ns:
+            last = self._last[1]
+        best: tuple[float, Transform] | None = None
+        for d in known:
+            wT = self._markers[d.marker_id]
+            for cand in d.candidates:
+                h = wT * cand.cam_T_marker.inverse()
+                c = self._hypothesis_cost(h, known, up_cam, last)
+                if best is None or c < best[0]:
+                    best = (c, h)
+        assert best is not None
+        used = list(known)
+        internal_T_cam = best[1]
+        for _ in range(3):
+            wp = np.vstack([self._markers[d.marker_id].apply(marker_corners(d.size_m)) for d in used])
+            ip = np.vstack([d.corners_px for d in used])
+            cam_T_int = internal_T_cam.inverse()
+            ok, rvec, tvec = cv2.solvePnP(
+                wp,
+                ip,
+                self.camera.K,
+                self.camera.D,
+                cam_T_int.rvec().copy(),
+                cam_T_int.t.copy(),
+                useExtrinsicGuess=True,
+                flags=cv2.SOLVEPNP_ITERATIVE,
+            )
+            if ok:
+                cam_T_int = Transform.from_rvec_tvec(rvec, tvec)
+            px = reprojection_px(self.camera, cam_T_int, wp)
+            per = np.sqrt(np.mean(np.sum((px - ip) ** 2, axis=1).reshape(-1, 4), axis=1))
+            internal_T_cam = cam_T_int.inverse()
+            bad = per > self.config.max_reprojection_px
+            if not bad.any() or bad.all():
+                break
+            used = [d for d, b in zip(used, bad, strict=True) if not b]
+        if bad.all():
+            return None
+        rms = float(np.sqrt(np.mean(per**2)))
+        cov = pnp_covariance(self.camera, cam_T_int, wp, self.config.corner_sigma_px)
+        return _Localised(internal_T_cam, used, rms, cov)
+
+    def _new_markers(
+        self, dets: list[MarkerDetection], internal_T_cam: Transform, used: set[int]
+    ) -> list[tuple[MarkerDetection, Transform]]:
+        # Known markers (anchor, prior map) join the graph once they help localise a frame; unknown
+        # ones only while mapping.
+        candidates = [
+            d
+            for d in dets
+            if d.marker_id not in self._in_graph
+            and ((d.marker_id in used) if d.marker_id in self._markers else self.keep_mapping)
+        ]
+        out = []
+        for d in candidates:
+            if d.marker_id in self._markers:  # anchor or prior-map marker: its pose is known
+                out.append((d, self._markers[d.marker_id]))
+                continue
+            poses = [internal_T_cam * c.cam_T_marker for c in d.candidates]
+            chosen: Transform | None = None
+            if self.config.floor:
+                tol = math.radians(self.config.floor_tolerance_deg)
+                tilts = [math.acos(max(-1.0, min(1.0, float(p.R[:, 2] @ _EZ)))) for p in poses]
+                i = int(np.argmin(tilts))
+                if tilts[i] <= tol:
+                    chosen = poses[i]
+            else:
+                errs = [c.reprojection_error_px for c in d.candidates]
+                if len(errs) == 1 or errs[1] > self.config.ambiguity_ratio * max(errs[0], 0.05):
+                    chosen = poses[0]
+                elif poses[0].angle_to(poses[-1]) < math.radians(10.0):
+                    chosen = poses[0]  # both solutions agree: no real ambiguity
+                else:
+                    p = self._pending.setdefault(d.marker_id, _Pending())
+                    p.count += 1
+            if chosen is not None:
+                out.append((d, chosen))
+                self._pending.pop(d.marker_id, None)
+        return out
+
+    def _needs_keyframe(self, internal_T_cam: Transform, ids: set[int]) -> bool:
+        if not ids:
+            return False
+        pos = internal_T_cam.t
+        axis = internal_T_cam.R[:, 2]
+        cos_thr = math.cos(math.radians(self.config.keyframe_rotation_deg))
+        first = min(ids, key=lambda i: len(self._kf_of_marker.get(i, ())))
+        for k in self._kf_of_marker.get(first, ()):
+            kf = self._keyframes[k]
+            if (
+                np.linalg.norm(kf.position - pos) <= self.config.keyframe_translation_m
+                and float(kf.axis @ axis) >= cos_thr
+                and ids <= kf.ids
+            ):
+                return False
+        return True
+
+    def _add_keyframe(
+        self,
+        internal_T_cam: Transform,
+        used: list[MarkerDetection],
+        new: list[tuple[MarkerDetection, Transform]],
+        state: TelloState | None,
+    ) -> tuple[Transform, np.ndarray]:
+        k = len(self._keyframes)
+        key = fx.C(k)
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        values.insert(key, fx.to_pose3(internal_T_cam))
+        for d, internal_T_marker in new:
+            self._add_marker_to_graph(graph, values, d.marker_id, d.size_m, internal_T_marker)
+        observed = list(used) + [d for d, _ in new if d.marker_id not in {u.marker_id for u in used}]
+        for d in observed:
+            fx.add_corner_factors(
+                graph, key, d.marker_id, self._gcam.measurements(d.corners_px), self._gcam.K, self._noise
+            )
+        self._state_factors(graph, key, state)
+        self._isam.update(graph, values)
+        est = self._isam.calculateEstimatePose3(key)
+        internal_T_cam = fx.from_pose3(est)
+        ids = frozenset(d.marker_id for d in observed)
+        for i in ids:
+            self._markers[i] = fx.from_pose3(self._isam.calculateEstimatePose3(fx.M(i))).inverse()
+            self._kf_of_marker.setdefault(i, []).append(k)
+        self._keyframes.append(_Keyframe(internal_T_cam.t.copy(), internal_T_cam.R[:, 2].copy(), ids))
+        self._map_version += 1
+        self._map_cache = None
+        cov = np.asarray(self._isam.marginalCovariance(key))
+        return internal_T_cam, cov
+
+    def _add_marker_to_graph(
+        self,
+        graph: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        marker_id: int,
+        size_m: float,
+        internal_T_marker: Transform,
+    ) -> None:
+        cfg = self.config
+        fx.add_marker_variables(graph, values, marker_id, size_m, internal_T_marker)
+        if self.prior_map is not None and marker_id in self._prior_cov:
+            cov = fx.marker_inverse_covariance(internal_T_marker, self._prior_cov[marker_id]) + 1e-10 * np.eye(6)
+            graph.add(
+                gtsam.PriorFactorPose3(
+                    fx.M(marker_id), fx.to_pose3(internal_T_marker.inverse()), gtsam.noiseModel.Gaussian.Covariance(cov)
+                )
+            )
+        elif marker_id == self._anchor_id:
+            s = cfg.anchor_sigma
+            graph.add(
+                gtsam.PriorFactorPose3(
+                    fx.M(marker_id), fx.to_pose3(internal_T_marker.inverse()), gtsam.noiseModel.Isotropic.Sigma(6, s)
+                )
+            )
+        if cfg.floor and marker_id != self._anchor_id:
+            fx.floor_factors(graph, marker_id, self._internal_floor_z(), cfg.floor_sigma_rad, cfg.floor_sigma_m)
+        self._in_graph.add(marker_id)
+        self._sizes[marker_id] = size_m
+
+    def _internal_floor_z(self) -> float:
+        # The anchor is a floor marker when ``floor`` is set: in its frame the floor is z = 0, unless
+        # it is the origin itself or a prior map fixes the world, where the world's floor_z_m holds.
+        if self.prior_map is not None or self._anchor_id == self.config.origin_id:
+            return self.config.floor_z_m
+        return 0.0
+
+    def _state_factors(self, graph: gtsam.NonlinearFactorGraph, key: int, state: TelloState | None) -> None:
+        cfg = self.config
+        if state is None:
+            return
+        if cfg.use_attitude:
+            graph.add(
+                fx.attitude_factor(
+                    key, fx.up_in_cam(state.roll_rad, state.pitch_rad, self.camera.body_T_cam), cfg.attitude_sigma_rad
+                )
+            )
+        if cfg.use_tof and state.tof_m > 0:
+            world_R_body = Transform.from_rpy(state.roll_rad, state.pitch_rad, 0.0).R
+            body_z = self._internal_floor_z() + state.tof_m * float(world_R_body[2, 2])
+            cam_z = body_z + float((world_R_body @ self.camera.body_T_cam.t)[2])
+            graph.add(fx.height_factor(key, cam_z, cfg.tof_sigma_m))
+
+    # ---------------------------------------------------------------------------------------------
+    def current_map(self) -> MapEstimate:
+        """The marker map in ``world`` with 6x6 covariances (cached until the map changes)."""
+        if self._map_cache is not None:
+            return self._map_cache
+        W = self.world_T_internal()
+        est: list[MarkerEstimate] = []
+        for i in sorted(self._markers):
+            if i in self._in_graph:
+                mTw = fx.from_pose3(self._isam.calculateEstimatePose3(fx.M(i)))
+                self._markers[i] = mTw.inverse()
+                cov = fx.marker_covariance_from_inverse(mTw, np.asarray(self._isam.marginalCovariance(fx.M(i))))
+            elif i in self._prior_cov:
+                cov = self._prior_cov[i]
+            else:
+                continue
+            est.append(MarkerEstimate(i, self._sizes[i], W * self._markers[i], cov))
+        self._map_cache = MapEstimate(
+            origin_id=self.config.origin_id,
+            dictionary=self.prior_map.dictionary if self.prior_map is not None else self.config.dictionary,
+            markers=tuple(est),
+            version=self._map_version,
+            anchored_at_origin=self.anchored_at_origin(),
+        )
+        return self._map_cache
+
+    # ---------------------------------------------------------------------------------------------
+    def batch_optimize(
+        self, max_iterations: int = 100, covariances: bool = True
+    ) -> tuple[MapEstimate, list[PoseEstimate]]:
+        """Levenberg-Marquardt over every localised frame and every mapped marker, from the incremental
+        solution. Returns the map and one PoseEstimate per localised frame (in input order)."""
+        if not self._in_graph:
+            raise EstimatorError("batch_optimize: no marker has been mapped yet")
+        cfg = self.config
+        self.current_map()  # refreshes the graph-frame marker cache
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        for i in sorted(self._in_graph):
+            self._add_marker_to_graph(graph, values, i, self._sizes[i], self._markers[i])
+        frames: list[tuple[int, _Frame]] = []
+        for n, rec in enumerate(self._frames):
+            if rec.internal_T_cam is None:
+                continue
+            used_ids = set(rec.used_ids)
+            obs = [
+                d
+                for d in rec.detections.detections
+                if d.marker_id in self._in_graph
+                and (d.marker_id in used_ids or self._consistent(rec.internal_T_cam, d))
+            ]
+            if not obs:
+                continue
+            key = fx.F(n)
+            values.insert(key, fx.to_pose3(rec.internal_T_cam))
+            for d in obs:
+                fx.add_corner_factors(
+                    graph, key, d.marker_id, self._gcam.measurements(d.corners_px), self._gcam.K, self._noise
+                )
+            self._state_factors(graph, key, rec.state)
+            frames.append((n, rec))
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(max_iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        marg = gtsam.Marginals(graph, result) if covariances else None
+        internal_markers = {i: fx.from_pose3(result.atPose3(fx.M(i))).inverse() for i in self._in_graph}
+        W = self._world_T_internal_from(internal_markers)
+        markers = []
+        for i in sorted(internal_markers):
+            mTw = internal_markers[i].inverse()
+            cov = (
+                fx.marker_covariance_from_inverse(mTw, marg.marginalCovariance(fx.M(i)))
+                if marg
+                else np.full((6, 6), np.nan)
+            )
+            markers.append(MarkerEstimate(i, self._sizes[i], W * internal_markers[i], cov))
+        A = adjoint(self.camera.body_T_cam)
+        cam_T_body = self.camera.body_T_cam.inverse()
+        poses = []
+        for n, rec in frames:
+            iTc = fx.from_pose3(result.atPose3(fx.F(n)))
+            cov = np.asarray(marg.marginalCovariance(fx.F(n))) if marg else np.full((6, 6), np.nan)
+            wTc = W * iTc
+            poses.append(
+                PoseEstimate(
+                    rec.detections.stamp_ns, wTc * cam_T_body, wTc, A @ cov @ A.T, cov, tuple(sorted(rec.used_ids))
+                )
+            )
+        m = MapEstimate(
+            origin_id=cfg.origin_id,
+            dictionary=self.prior_map.dictionary if self.prior_map is not None else cfg.dictionary,
+            markers=tuple(markers),
+            version=self._map_version,
+            anchored_at_origin=self.anchored_at_origin(),
+        )
+        return m, poses
+
+    def _consistent(self, internal_T_cam: Transform, d: MarkerDetection) -> bool:
+        """A detection left out at update time (marker not yet mapped then) that fits the final map."""
+        wp = self._markers[d.marker_id].apply(marker_corners(d.size_m))
+        cam_T_int = internal_T_cam.inverse()
+        if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
+            return False
+        px = reprojection_px(self.camera, cam_T_int, wp)
+        return float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1)))) <= self.config.max_reprojection_px
+
+    def _world_T_internal_from(self, internal_markers: dict[int, Transform]) -> Transform:
+        if self.prior_map is not None or self._anchor_id in (None, self.config.origin_id):
+            return Transform.identity()
+        origin = internal_markers.get(self.config.origin_id)
+        return Transform.identity() if origin is None else self._mount * origin.inverse()

@@ -1,0 +1,160 @@
+"""gtsam building blocks shared by the incremental and the batch estimator. Pure.
+
+Keys: ``M(id)`` holds ``marker_T_world`` of a marker (the INVERSE of its world pose, so that
+``ProjectionFactorPPPCal3DS2`` composes ``marker_T_world * world_T_cam = marker_T_cam`` in C++), ``P(4 id + j)``
+the corner j of that marker in its own frame (held by a tight prior: it is a constant), ``C(k)`` /
+``F(i)`` ``world_T_cam`` of keyframe k / frame i. Frames: world z up, cam optical, metres, radians.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import gtsam_unstable
+import numpy as np
+
+from tellonav.camera import CameraModel
+from tellonav.geometry import Transform, adjoint
+from tellonav.markers import marker_corners
+
+CORNER_PRIOR_SIGMA_M = 1e-6
+
+
+def M(marker_id: int) -> int:
+    return gtsam.symbol("m", marker_id)
+
+
+def P(marker_id: int, j: int) -> int:
+    return gtsam.symbol("p", 4 * marker_id + j)
+
+
+def C(k: int) -> int:
+    return gtsam.symbol("c", k)
+
+
+def F(i: int) -> int:
+    return gtsam.symbol("f", i)
+
+
+def to_pose3(T: Transform) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3(T.R), T.t)
+
+
+def from_pose3(p: gtsam.Pose3) -> Transform:
+    return Transform(p.rotation().matrix(), p.translation())
+
+
+def cal3ds2_exact(camera: CameraModel) -> bool:
+    """True when Cal3DS2 (k1 k2 p1 p2) represents the camera's distortion exactly (k3 and beyond are 0)."""
+    return all(abs(v) == 0.0 for v in camera.dist[4:])
+
+
+class GraphCamera:
+    """The camera as the graph sees it: Cal3DS2 with the real distortion when it is exact (k3 = 0),
+    otherwise an undistorted pinhole and corners undistorted by OpenCV's full model beforehand."""
+
+    def __init__(self, camera: CameraModel) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        self.camera = camera
+        self.exact = cal3ds2_exact(camera)
+        d = (list(camera.dist) + [0.0] * 4)[:4] if self.exact else [0.0] * 4
+        self.K = gtsam.Cal3DS2(camera.fx, camera.fy, 0.0, camera.cx, camera.cy, d[0], d[1], d[2], d[3])
+
+    def measurements(self, corners_px: np.ndarray) -> np.ndarray:
+        """Corners (4, 2) as the graph's factors expect them (pixels)."""
+        c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+        if self.exact:
+            return c
+        cam = self.camera
+        return self._cv2.undistortPoints(c.reshape(-1, 1, 2), cam.K, cam.D, P=cam.K).reshape(-1, 2)
+
+
+def corner_noise(sigma_px: float, huber_k: float) -> gtsam.noiseModel.Base:
+    base = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
+    if huber_k <= 0:
+        return base
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+
+
+def add_marker_variables(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, marker_id: int, size_m: float, world_T_marker: Transform
+) -> None:
+    """The marker's pose node and its four constant corner points (with their tight priors)."""
+    values.insert(M(marker_id), to_pose3(world_T_marker.inverse()))
+    noise = gtsam.noiseModel.Isotropic.Sigma(3, CORNER_PRIOR_SIGMA_M)
+    for j, c in enumerate(marker_corners(size_m)):
+        values.insert(P(marker_id, j), c)
+        graph.add(gtsam.PriorFactorPoint3(P(marker_id, j), c, noise))
+
+
+def add_corner_factors(
+    graph: gtsam.NonlinearFactorGraph,
+    cam_key: int,
+    marker_id: int,
+    corners_px: np.ndarray,
+    K: gtsam.Cal3DS2,
+    noise: gtsam.noiseModel.Base,
+) -> None:
+    for j in range(4):
+        graph.add(
+            gtsam_unstable.ProjectionFactorPPPCal3DS2(
+                np.asarray(corners_px[j], dtype=np.float64), noise, M(marker_id), cam_key, P(marker_id, j), K
+            )
+        )
+
+
+def marker_inverse_covariance(world_T_marker: Transform, cov_world_T_marker: np.ndarray) -> np.ndarray:
+    """Covariance of ``marker_T_world`` (right perturbation) from that of ``world_T_marker``.
+
+    ``(T Exp(a))^-1 = Exp(-a) T^-1 = T^-1 Exp(-Ad(T) a)``, so the covariance maps by Ad(T).
+    """
+    A = adjoint(world_T_marker)
+    return A @ cov_world_T_marker @ A.T
+
+
+def marker_covariance_from_inverse(marker_T_world: Transform, cov_marker_T_world: np.ndarray) -> np.ndarray:
+    """Covariance of ``world_T_marker`` (right perturbation, marker frame) from that of its inverse."""
+    A = adjoint(marker_T_world)
+    return A @ cov_marker_T_world @ A.T
+
+
+def floor_factors(
+    graph: gtsam.NonlinearFactorGraph, marker_id: int, floor_z_m: float, sigma_rad: float, sigma_m: float
+) -> None:
+    """The marker lies flat on the plane world z = floor_z_m (roll = pitch = 0, z translation fixed).
+
+    On ``marker_T_world`` the marker's z axis equal to world z reads ``R e_z = e_z``; then its
+    translation's z component is ``-floor_z_m`` (the world plane z = floor is the marker's z = 0).
+    """
+    ez = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+    graph.add(gtsam.AttitudeFactorPose3(M(marker_id), ez, gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad), ez))
+    graph.add(
+        gtsam.PoseTranslationPrior3D(
+            M(marker_id),
+            np.array([0.0, 0.0, -floor_z_m]),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma_m])),
+        )
+    )
+
+
+def up_in_cam(roll_rad: float, pitch_rad: float, body_T_cam: Transform) -> np.ndarray:
+    """World up (z) expressed in the camera frame for a body with this roll and pitch (yaw irrelevant)."""
+    world_R_body = Transform.from_rpy(roll_rad, pitch_rad, 0.0).R
+    return body_T_cam.R.T @ (world_R_body.T @ np.array([0.0, 0.0, 1.0]))
+
+
+def attitude_factor(cam_key: int, up_cam: np.ndarray, sigma_rad: float) -> gtsam.NonlinearFactor:
+    return gtsam.AttitudeFactorPose3(
+        cam_key,
+        gtsam.Unit3(np.array([0.0, 0.0, 1.0])),
+        gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad),
+        gtsam.Unit3(up_cam),
+    )
+
+
+def height_factor(cam_key: int, cam_z_m: float, sigma_m: float) -> gtsam.NonlinearFactor:
+    """The camera's world z (from the ToF range); x and y left free."""
+    return gtsam.PoseTranslationPrior3D(
+        cam_key, np.array([0.0, 0.0, cam_z_m]), gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma_m]))
+    )
