@@ -287,6 +287,7 @@ class FlightPhysics:
         self._action_done = False
         self._mode = mode
         self._hold_z = None
+        self._rc = (0, 0, 0, 0)  # a real Tello drops the sticks when an SDK action starts
 
     # integration -----------------------------------------------------------------------------------
     def step(self, dt_ns: int) -> BodyState:
