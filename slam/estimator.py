@@ -135,13 +135,12 @@ def pnp_covariance(
     _, jac = cv2.projectPoints(p_c.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
     jp = np.asarray(jac)[:, 3:6]  # d pixel / d point (camera frame), stacked (2N, 3)
     n = p_c.shape[0]
-    J = np.empty((2 * n, 6))
-    for i in range(n):
-        x, y, z = p_c[i]
-        skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-        # world_T_cam Exp(xi): p_c' = Exp(-xi) p_c ≈ p_c + [p_c]x w - v
-        J[2 * i : 2 * i + 2, :3] = jp[2 * i : 2 * i + 2] @ skew
-        J[2 * i : 2 * i + 2, 3:] = -jp[2 * i : 2 * i + 2]
+    skew = np.zeros((n, 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p_c[:, 2], p_c[:, 1], -p_c[:, 0]
+    skew -= np.transpose(skew, (0, 2, 1))
+    jp3 = jp.reshape(n, 2, 3)
+    # world_T_cam Exp(xi): p_c' = Exp(-xi) p_c ≈ p_c + [p_c]x w - v
+    J = np.concatenate([jp3 @ skew, -jp3], axis=2).reshape(2 * n, 6)
     info = J.T @ J / sigma_px**2
     return np.linalg.inv(info + 1e-12 * np.eye(6))
 
@@ -282,18 +281,21 @@ class MarkerSlam:
         self._sizes[d.marker_id] = d.size_m
 
     def _hypothesis_cost(
-        self, internal_T_cam: Transform, known: list[MarkerDetection], up_cam: np.ndarray | None, last: Transform | None
+        self,
+        internal_T_cam: Transform,
+        wp: np.ndarray,
+        ip: np.ndarray,
+        up_cam: np.ndarray | None,
+        last: Transform | None,
     ) -> float:
+        """Median per-marker reprojection RMS (px) of all mapped markers in view, plus gravity and motion
+        disagreement (degrees, weighted into px)."""
         cam_T_int = internal_T_cam.inverse()
-        errs = []
-        for d in known:
-            wp = self._markers[d.marker_id].apply(marker_corners(d.size_m))
-            if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
-                errs.append(1e3)
-                continue
-            px = reprojection_px(self.camera, cam_T_int, wp)
-            errs.append(float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1)))))
-        cost = float(np.median(errs))
+        if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
+            return math.inf
+        px = reprojection_px(self.camera, cam_T_int, wp)
+        per = np.sqrt(np.mean(np.sum((px - ip) ** 2, axis=1).reshape(-1, 4), axis=1))
+        cost = float(np.median(per))
         if up_cam is not None:
             pred = internal_T_cam.R.T @ _EZ
             ang = math.degrees(math.acos(max(-1.0, min(1.0, float(pred @ up_cam)))))
@@ -302,6 +304,11 @@ class MarkerSlam:
             cost += self.config.motion_weight_px_per_deg * math.degrees(last.angle_to(internal_T_cam))
         return cost
 
+    def _world_corners(self, dets: list[MarkerDetection]) -> tuple[np.ndarray, np.ndarray]:
+        wp = np.vstack([self._markers[d.marker_id].apply(marker_corners(d.size_m)) for d in dets])
+        ip = np.vstack([d.corners_px for d in dets])
+        return wp, ip
+
     def _localise(self, stamp_ns: int, dets: list[MarkerDetection], up_cam: np.ndarray | None) -> _Localised | None:
         known = [d for d in dets if d.marker_id in self._markers and self._sizes.get(d.marker_id, d.size_m) == d.size_m]
         if not known:
@@ -309,20 +316,17 @@ class MarkerSlam:
         last = None
         if self._last is not None and 0 <= stamp_ns - self._last[0] <= self.config.recent_ns:
             last = self._last[1]
-        best: tuple[float, Transform] | None = None
-        for d in known:
-            wT = self._markers[d.marker_id]
-            for cand in d.candidates:
-                h = wT * cand.cam_T_marker.inverse()
-                c = self._hypothesis_cost(h, known, up_cam, last)
-                if best is None or c < best[0]:
-                    best = (c, h)
-        assert best is not None
+        wp, ip = self._world_corners(known)
+        hyps = [self._markers[d.marker_id] * c.cam_T_marker.inverse() for d in known for c in d.candidates]
+        if last is not None:
+            hyps.append(last)
+        costs = [self._hypothesis_cost(h, wp, ip, up_cam, last) for h in hyps]
+        best = (min(costs), hyps[int(np.argmin(costs))])
         used = list(known)
         internal_T_cam = best[1]
-        for _ in range(3):
-            wp = np.vstack([self._markers[d.marker_id].apply(marker_corners(d.size_m)) for d in used])
-            ip = np.vstack([d.corners_px for d in used])
+        for attempt in range(3):
+            if attempt:
+                wp, ip = self._world_corners(used)
             cam_T_int = internal_T_cam.inverse()
             ok, rvec, tvec = cv2.solvePnP(
                 wp,

@@ -1,0 +1,143 @@
+"""The 2019 thesis's marker chain, as a baseline to measure the graph against. Pure.
+
+- The first marker seen is the origin (world = its frame, with ``origin_mount`` as in the estimator).
+- A new marker is placed from a co-visible, already placed marker once ``samples_per_pair`` (12) samples
+  of the pair transform ``placed_T_new = (cam_T_placed)^-1 * cam_T_new`` are collected. The average
+  discards, PER COMPONENT, the minimum and the maximum: the six components are the translation x, y, z
+  (m) and roll, pitch, yaw (rad, each unwrapped around the first sample); each is sorted, its smallest
+  and largest sample dropped and the other ten averaged. ``world_T_new = world_T_placed * average``.
+- Each marker's pose comes from its best-reprojection IPPE solution (what ArUco's single-marker pose gave).
+- The camera is the average over every visible placed marker of ``world_T_marker * (cam_T_marker)^-1``
+  (translations averaged, rotations by a normalised, sign-aligned quaternion mean).
+Covariances are only indicative: the spread of the kept samples (markers, accumulated along the chain)
+or of the per-marker camera poses, with a floor of 1 cm / 0.01 rad.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from slam.estimator import mount_transform
+from slam.types import FrameDetections, MapEstimate, MarkerEstimate, PoseEstimate
+from tellonav.camera import CameraModel
+from tellonav.errors import ConfigError
+from tellonav.geometry import Transform, adjoint, quat_xyzw_to_matrix
+from tellonav.messages import TelloState
+
+_FLOOR_VAR = 1e-4  # (1 cm)^2, (0.01 rad)^2
+
+
+@dataclass(frozen=True)
+class ChainConfig:
+    origin_mount: str = "floor"
+    dictionary: str = "DICT_7X7_100"
+    samples_per_pair: int = 12
+
+    def __post_init__(self) -> None:
+        if self.origin_mount not in ("floor", "wall"):
+            raise ConfigError(f"origin_mount must be 'floor' or 'wall', got {self.origin_mount!r}")
+        if self.samples_per_pair < 3:
+            raise ConfigError("samples_per_pair must be >= 3 (min and max are discarded)")
+
+
+def _wrap_near(a: np.ndarray, ref: float) -> np.ndarray:
+    return ref + (a - ref + math.pi) % (2 * math.pi) - math.pi
+
+
+def trimmed_average(samples: list[Transform]) -> tuple[Transform, np.ndarray]:
+    """Per-component trimmed mean (min and max dropped) of transforms; and the 6x6 sample covariance
+    (rotation then translation, diagonal) of that mean."""
+    t = np.array([s.t for s in samples])
+    rpy = np.array([s.rpy() for s in samples])
+    for j in range(3):
+        rpy[:, j] = _wrap_near(rpy[:, j], rpy[0, j])
+    comps = np.hstack([rpy, t])
+    comps.sort(axis=0)
+    kept = comps[1:-1]
+    mean = kept.mean(axis=0)
+    var = kept.var(axis=0, ddof=1) / kept.shape[0] + _FLOOR_VAR
+    return Transform.from_rpy(mean[0], mean[1], mean[2], mean[3:]), np.diag(var)
+
+
+def average_transforms(ts: list[Transform]) -> Transform:
+    q = np.array([t.quat_xyzw() for t in ts])
+    q[q @ q[0] < 0] *= -1.0
+    qm = q.mean(axis=0)
+    return Transform(quat_xyzw_to_matrix(qm / np.linalg.norm(qm)), np.mean([t.t for t in ts], axis=0))
+
+
+class ChainSlam:
+    """Marker-to-marker chaining with the ``update`` / ``current_map`` interface of ``MarkerSlam``."""
+
+    def __init__(self, camera: CameraModel, config: ChainConfig | None = None) -> None:
+        self.camera = camera
+        self.config = config or ChainConfig()
+        self._markers: dict[int, tuple[Transform, np.ndarray, float]] = {}  # world_T_marker, cov, size
+        self._samples: dict[tuple[int, int], list[Transform]] = {}
+        self._origin: int | None = None
+        self._version = 0
+        self._cache: MapEstimate | None = None
+
+    @property
+    def map_version(self) -> int:
+        return self._version
+
+    def update(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:
+        dets = [d for d in frame.detections if d.candidates]
+        if not dets:
+            return None
+        if self._origin is None:
+            d0 = dets[0]
+            self._origin = d0.marker_id
+            self._markers[d0.marker_id] = (mount_transform(self.config.origin_mount), np.eye(6) * 1e-12, d0.size_m)
+            self._changed()
+        cam_T = {d.marker_id: d.candidates[0].cam_T_marker for d in dets}
+        placed = [i for i in cam_T if i in self._markers]
+        for new in [i for i in cam_T if i not in self._markers]:
+            for p in placed:
+                s = self._samples.setdefault((p, new), [])
+                s.append(cam_T[p].inverse() * cam_T[new])
+                if len(s) >= self.config.samples_per_pair:
+                    avg, cov = trimmed_average(s)
+                    wT, wcov, _ = self._markers[p]
+                    Ai = adjoint(avg.inverse())
+                    size = next(d.size_m for d in dets if d.marker_id == new)
+                    self._markers[new] = (wT * avg, Ai @ wcov @ Ai.T + cov, size)
+                    self._changed()
+                    break
+        if not placed:
+            return None
+        cams = [self._markers[i][0] * cam_T[i].inverse() for i in placed]
+        world_T_cam = average_transforms(cams)
+        cov = np.eye(6) * _FLOOR_VAR
+        if len(cams) > 1:
+            dt = np.array([c.t - world_T_cam.t for c in cams])
+            rot = np.array([world_T_cam.angle_to(c) for c in cams])
+            cov += np.diag(np.hstack([np.full(3, np.mean(rot**2)), np.mean(dt**2, axis=0)])) / len(cams)
+        A = adjoint(self.camera.body_T_cam)
+        return PoseEstimate(
+            frame.stamp_ns,
+            world_T_cam * self.camera.body_T_cam.inverse(),
+            world_T_cam,
+            A @ cov @ A.T,
+            cov,
+            tuple(sorted(placed)),
+        )
+
+    def _changed(self) -> None:
+        self._version += 1
+        self._cache = None
+
+    def current_map(self) -> MapEstimate:
+        if self._cache is None:
+            self._cache = MapEstimate(
+                origin_id=self._origin if self._origin is not None else -1,
+                dictionary=self.config.dictionary,
+                markers=tuple(MarkerEstimate(i, s, T, c) for i, (T, c, s) in sorted(self._markers.items())),
+                version=self._version,
+                anchored_at_origin=True,
+            )
+        return self._cache
