@@ -1,0 +1,226 @@
+"""``tellonav map build`` and ``tellonav map export`` (the edge: files, terminal, progress bar).
+
+``register(subparsers)`` adds the ``map`` command; further SLAM commands (the live ``slam`` service)
+can be added next to it in :func:`register`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TextIO
+
+from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
+from slam.export import FORMATS, export_map
+from slam.inputs import (
+    CSV_SUFFIXES,
+    LOG_SUFFIXES,
+    VIDEO_SUFFIXES,
+    image_files,
+    input_kind,
+    open_input,
+    parse_marker_sizes,
+)
+from slam.mapfile import load_map, save_map
+from tellonav.camera import load_camera
+from tellonav.errors import ConfigError, InputError
+from tellonav.markers import check_dictionary
+
+# Show a progress bar on a terminal, or (as occasional lines) on anything else once the input is this long.
+PROGRESS_MIN_FRAMES = 300
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("map", help="build a marker map offline, or export one to other tools")
+    sub = p.add_subparsers(dest="map_command", metavar="SUBCOMMAND")
+    sub.required = True
+    _add_build(sub)
+    _add_export(sub)
+
+
+def _add_build(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser(
+        "build",
+        help="build a marker map and camera trajectory from a flight log, video, images or a detections CSV",
+        description="INPUT: a flight log (.mcap), a video (mp4, avi, mkv, mov, raw .h264), a folder of images "
+        "or one image, or a CSV of corner detections 'stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3' (stamps in s).",
+    )
+    b.add_argument("input", metavar="INPUT")
+    b.add_argument("--camera", required=True, metavar="CAMERA.yaml", help="ROS camera_info or OpenCV YAML")
+    b.add_argument("--dictionary", default="DICT_7X7_100", help="ArUco dictionary (default DICT_7X7_100)")
+    b.add_argument("--marker-size", type=float, default=0.0957, metavar="M", help="marker side, m (default 0.0957)")
+    b.add_argument("--marker-sizes", default="", metavar="ID=M,...", help="per-id sizes, e.g. 3=0.15,7=0.2")
+    b.add_argument("--fps", type=float, default=30.0, help="stamps of images/videos: index / fps (default 30)")
+    b.add_argument("--origin", type=int, default=1, metavar="ID", help="marker whose frame is the world (default 1)")
+    b.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
+    b.add_argument("--method", choices=METHODS, default="batch", help="default batch: LM over the full graph")
+    b.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
+    b.add_argument("--map", required=True, metavar="OUT.yaml", help="where to write the map")
+    b.add_argument("--trajectory", metavar="OUT.tum", help="where to write world_T_cam per frame (TUM)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    b.set_defaults(func=run_build)
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("export", help="convert a tellonav map to ArUco, TagSLAM, fiducial_slam or JSON")
+    e.add_argument("map", metavar="MAP")
+    e.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
+    e.add_argument("--out", metavar="FILE", help="output file (default: standard output)")
+    e.set_defaults(func=run_export)
+
+
+# --- progress ---------------------------------------------------------------------------------------
+
+
+class ProgressBar:
+    """A one-line bar on a terminal (``\\r``), or a line every 10 % / 500 frames elsewhere."""
+
+    def __init__(self, total: int | None, stream: TextIO, tty: bool, clock: Callable[[], float]) -> None:
+        self.total = total
+        self.stream = stream
+        self.tty = tty
+        self.clock = clock
+        self.start = clock()
+        self._last_draw = -1.0
+        self._last_line = 0
+
+    def __call__(self, done: int) -> None:
+        now = self.clock()
+        if self.tty:
+            if now - self._last_draw < 0.1 and done != self.total:
+                return
+            self._last_draw = now
+            rate = done / max(now - self.start, 1e-9)
+            if self.total:
+                frac = min(done / self.total, 1.0)
+                filled = int(30 * frac)
+                self.stream.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total} {rate:5.0f} fps")
+            else:
+                self.stream.write(f"\r{done} frames {rate:5.0f} fps")
+            self.stream.flush()
+        else:
+            step = max(self.total // 10, 1) if self.total else 500
+            if done - self._last_line >= step:
+                self._last_line = done
+                of = f"/{self.total}" if self.total else ""
+                self.stream.write(f"map build: {done}{of} frames\n")
+                self.stream.flush()
+
+    def finish(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _estimated_frames(path: Path) -> int | None:
+    """Frame count when cheap to know (images, CSV stamps, video metadata), else None."""
+    try:
+        kind = input_kind(path)
+        if kind == "images":
+            return len(image_files(path))
+        if kind == "image":
+            return 1
+        if kind == "csv":
+            stamps = set()
+            with open(path, encoding="utf-8") as f:
+                for line in f:
+                    head = line.split(",", 1)[0].strip()
+                    if head and head[0].isdigit():
+                        stamps.add(head)
+            return len(stamps)
+        if kind == "video":
+            import av
+
+            with av.open(str(path), format="h264" if path.suffix.lower() in (".h264", ".264") else None) as c:
+                n = int(c.streams.video[0].frames) if c.streams.video else 0
+            return n or None
+    except Exception:  # only an estimate: real errors surface when the input is read
+        return None
+    return None
+
+
+# --- commands -----------------------------------------------------------------------------------------
+
+
+def _marker_sizes(text: str) -> dict[int, float]:
+    try:
+        return parse_marker_sizes(text)
+    except InputError as e:
+        raise ConfigError(f"--marker-sizes: {e}") from e
+
+
+def run_build(args: argparse.Namespace) -> int:
+    check_dictionary(args.dictionary)
+    if not (args.marker_size > 0 and math.isfinite(args.marker_size)):
+        raise ConfigError(f"--marker-size must be > 0 m, got {args.marker_size}")
+    if not args.fps > 0:
+        raise ConfigError(f"--fps must be > 0, got {args.fps}")
+    config = BuildConfig(
+        dictionary=args.dictionary,
+        marker_size_m=args.marker_size,
+        marker_sizes_m=_marker_sizes(args.marker_sizes),
+        fps=args.fps,
+        origin_id=args.origin,
+        origin_mount=args.origin_mount,
+        method=args.method,
+        floor=args.floor,
+    )
+    camera = load_camera(args.camera)
+    path = Path(args.input)
+    frames = open_input(path, fps=config.fps, camera=camera, detector_config=config.detector_config())
+    total = None if args.quiet else _estimated_frames(path)
+    tty = sys.stderr.isatty()
+    show = not args.quiet and (tty or (total or 0) > PROGRESS_MIN_FRAMES or path.suffix.lower() in LOG_SUFFIXES)
+    bar = ProgressBar(total, sys.stderr, tty, time.monotonic) if show else None
+    t0 = time.monotonic()
+    try:
+        result = build_map(frames, camera, config, progress=bar)
+    finally:
+        if bar is not None:
+            bar.finish()
+    elapsed = time.monotonic() - t0
+    save_map(result.map, args.map)
+    if args.trajectory:
+        _write_text(Path(args.trajectory), tum_text(result.trajectory))
+    if not args.quiet:
+        _print_summary(result, elapsed, args)
+    return 0
+
+
+def _print_summary(result: BuildResult, elapsed_s: float, args: argparse.Namespace) -> None:
+    out = sys.stdout
+    for line in result.summary.lines():
+        print(line, file=out)
+    print(f"time: {elapsed_s:.2f} s", file=out)
+    print(f"map written to {args.map}", file=out)
+    if args.trajectory:
+        print(f"trajectory ({len(result.trajectory)} poses, world_T_cam, TUM) written to {args.trajectory}", file=out)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"{path}: cannot write: {e.strerror or e}") from e
+
+
+def run_export(args: argparse.Namespace) -> int:
+    m = load_map(args.map)
+    text = export_map(m, args.fmt)
+    if args.out and args.out != "-":
+        _write_text(Path(args.out), text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+# Suffixes the build accepts, for help texts and other modules.
+INPUT_SUFFIXES = tuple(sorted(LOG_SUFFIXES | VIDEO_SUFFIXES | CSV_SUFFIXES))
