@@ -1,0 +1,128 @@
+"""``tellonav sim``: serve a simulated Tello on loopback until interrupted.
+
+``sim`` has its own subcommands: ``tellonav sim --course X`` (no subcommand) serves; other modules
+add subcommands under it (``tellonav sim record`` from :mod:`tellonav.log.cli`) with
+:func:`add_sim_subcommand`, or take the subparsers object from :func:`sim_subparsers`. Registration
+works in either import order: a subcommand added before ``sim`` exists is kept and attached when
+:func:`register` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import types
+from collections.abc import Callable
+
+from tellonav.errors import ConfigError
+
+_sim_subparsers: argparse._SubParsersAction | None = None
+_pending: list[tuple[str, Callable[[argparse.ArgumentParser], None], dict[str, object]]] = []
+
+
+def add_sim_subcommand(name: str, configure: Callable[[argparse.ArgumentParser], None], **parser_kw: object) -> None:
+    """Add ``tellonav sim <name>``: ``configure(parser)`` adds its arguments and ``set_defaults(func=...)``.
+
+    ``parser_kw`` goes to ``add_parser`` (``help=``, ``description=``…).
+    """
+    if _sim_subparsers is None:
+        _pending.append((name, configure, parser_kw))
+        return
+    configure(_sim_subparsers.add_parser(name, **parser_kw))  # type: ignore[arg-type]
+
+
+def sim_subparsers() -> argparse._SubParsersAction | None:
+    """The subparsers of ``tellonav sim`` (None until :func:`register` has run)."""
+    return _sim_subparsers
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    global _sim_subparsers
+    p = subparsers.add_parser(
+        "sim",
+        help="serve a simulated Tello (real UDP protocol) on loopback",
+        description="Serve a simulated Tello on a loopback address until Ctrl-C. Without a subcommand it "
+        "serves; `tellonav sim SUBCOMMAND -h` for the others.",
+    )
+    add_sim_arguments(p)
+    p.set_defaults(func=run_sim)
+    _sim_subparsers = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    while _pending:
+        name, configure, kw = _pending.pop(0)
+        configure(_sim_subparsers.add_parser(name, **kw))  # type: ignore[arg-type]
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    """The serving options (also usable by other subcommands that build a :class:`SimConfig`)."""
+    p.add_argument("--course", help="course YAML (config/courses/...); required to serve")
+    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
+    p.add_argument("--address", default="127.0.0.1", help="loopback address to serve on (127.0.0.2... for more drones)")
+    p.add_argument("--cmd-port", type=int, default=8889, help="command port (0: any free port)")
+    p.add_argument("--state-port", type=int, default=8890, help="port state packets are sent to")
+    p.add_argument("--video-port", type=int, default=11111, help="port video packets are sent to")
+    p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version to speak")
+    p.add_argument("--seed", type=int, default=0, help="seed of wobble, noise and faults")
+    p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
+    p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
+    p.add_argument("--video-latency-s", type=float, default=0.0, help="video delay (a real Tello: 1.5-2 s)")
+    p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
+    p.add_argument("--loss", default="0", help="loss probability: P for every channel, or "
+                   "command=P,reply=P,state=P,video=P")
+    p.add_argument("--stray-prob", type=float, default=0.0, help="probability of a stray 0xCC packet per state packet")
+    p.add_argument("--late-prob", type=float, default=0.0, help="probability a reply is late")
+    p.add_argument("--late-ms", type=float, default=0.0, help="how late a late reply is")
+    p.add_argument("--double-prob", type=float, default=0.0, help="probability a reply is sent twice")
+    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
+    p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
+    p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
+    p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
+
+
+def sim_config_from_args(args: argparse.Namespace):  # -> tellonav.sim.server.SimConfig
+    """Build the :class:`SimConfig` the serving options describe."""
+    from tellonav.sim.drone import DroneConfig
+    from tellonav.sim.faults import FaultConfig, parse_loss
+    from tellonav.sim.render import RenderOptions
+    from tellonav.sim.server import SimConfig
+
+    faults = FaultConfig(seed=args.seed, stray_state_prob=args.stray_prob, reply_late_prob=args.late_prob,
+                         reply_late_ms=args.late_ms, reply_double_prob=args.double_prob, **parse_loss(args.loss))
+    render = RenderOptions(noise_sigma=args.noise, blur_sigma_px=args.blur, motion_blur_px=args.motion_blur,
+                           exposure_gain=args.exposure)
+    return SimConfig(
+        address=args.address, cmd_port=args.cmd_port, state_port=args.state_port, video_port=args.video_port,
+        drone=DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery),
+        time_scale=args.time_scale, fps=args.fps, keyframe_interval=args.keyframe_interval,
+        video_latency_s=args.video_latency_s, render_options=render, faults=faults,
+    )
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from tellonav.camera import load_camera
+    from tellonav.course import load_course
+    from tellonav.sim.server import SimServer
+
+    if not args.course:
+        raise ConfigError("tellonav sim: --course FILE is required to serve")
+    course = load_course(args.course)
+    camera = load_camera(args.camera)
+    config = sim_config_from_args(args)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: types.FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    with SimServer(course, camera, config) as server:
+        c = server.config
+        print(f"tellonav sim: serving {course.name!r} on {c.address}:{server.cmd_port} "
+              f"(state -> :{c.state_port}, video -> :{c.video_port}, sdk {c.drone.sdk}, "
+              f"time x{c.time_scale:g})", flush=True)
+        while not stop.wait(0.2):
+            server.check()
+    print("tellonav sim: stopped", file=sys.stderr, flush=True)
+    return 0
