@@ -1,0 +1,417 @@
+"""Tello video (UDP port 11111): H.264 reassembly, decoding, and the receive/decode threads.
+
+A Tello sends each encoded picture as UDP datagrams of one fixed size (1460 bytes on a real drone) with a
+shorter last one; SPS (NAL type 7) and PPS (8) come as small datagrams before each keyframe. The byte
+stream is Annex-B. ``H264Reassembler`` (pure) cuts it at start codes into access units; with
+``tello_packets`` it also uses the datagram sizes: a datagram shorter than the largest seen ends a
+picture, so a unit is emitted as soon as its last datagram arrives (no waiting for the next start code),
+and a datagram that follows such an end but does not begin with a start code proves that data was lost.
+
+Loss the reassembler cannot see (no sequence numbers in the stream): a lost *full* datagram in the
+middle of a picture. FFmpeg then either reports an error (the decoder drops until the next keyframe) or
+conceals it silently.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import av
+
+from tellonav.errors import WorkerFailed
+from tellonav.messages import AccessUnit, LinkObserver, VideoFrame
+from tellonav.tello.udp import bind_udp
+
+log = logging.getLogger(__name__)
+
+_SC3 = b"\x00\x00\x01"
+_SC4 = b"\x00\x00\x00\x01"
+NAL_SLICE, NAL_IDR, NAL_SEI, NAL_SPS, NAL_PPS, NAL_AUD = 1, 5, 6, 7, 8, 9
+# NAL types that, after a picture's slices, open the next access unit (H.264 7.4.1.2.3).
+_AU_OPENERS = frozenset({NAL_SEI, NAL_SPS, NAL_PPS, NAL_AUD, 14, 15, 16, 17, 18})
+
+
+def nal_type(nal: bytes) -> int:
+    """Type of an Annex-B NAL unit (with its start code); -1 when it has no header byte."""
+    sc = 4 if nal.startswith(_SC4) else 3
+    return nal[sc] & 0x1F if len(nal) > sc else -1
+
+
+def _first_mb_is_zero(nal: bytes) -> bool:
+    # first_mb_in_slice is ue(v): it is 0 exactly when the first bit after the NAL header is 1.
+    sc = 4 if nal.startswith(_SC4) else 3
+    return len(nal) > sc + 1 and bool(nal[sc + 1] & 0x80)
+
+
+@dataclass(frozen=True)
+class ReassemblerStats:
+    payloads: int
+    bytes_in: int
+    units: int  # access units emitted for decoding
+    keyframes: int  # of which keyframes
+    skipped_before_sync: int  # complete units dropped before the first SPS+PPS+IDR
+    junk_bytes: int  # bytes outside any NAL (before the first start code, or after a gap)
+    gaps: int  # detected losses
+    dropped_after_gap: int  # units dropped because of a gap, until the next keyframe
+    synced: bool  # an SPS, a PPS and an IDR have been seen: pictures can be decoded
+
+
+class H264Reassembler:
+    """Annex-B byte stream -> AccessUnits (pure; ``stamp_ns`` is the receive time of each payload).
+
+    SPS + PPS + IDR form one keyframe unit; an IDR that arrives without them gets the last SPS/PPS
+    prepended, so every keyframe unit decodes on its own. Nothing is emitted before the first keyframe
+    with known SPS/PPS (counted in ``skipped_before_sync``); after a detected gap, nothing until the next
+    keyframe. A unit's stamp is that of the payload holding its last byte.
+    """
+
+    def __init__(self, tello_packets: bool = True) -> None:
+        self._tello = tello_packets
+        self._buf = bytearray()  # the NAL being received, starting with its start code
+        self._in_nal = False  # False: bytes before the next start code are junk
+        self._au: list[bytes] = []
+        self._au_vcl = False
+        self._au_idr = False
+        self._au_stamp = 0
+        self._sps: bytes | None = None
+        self._pps: bytes | None = None
+        self._synced = False
+        self._need_keyframe = False
+        self._max_payload = 0
+        self._prev_short = False
+        self._prev_stamp = 0
+        self._payloads = self._bytes = self._units = self._keyframes = 0
+        self._skipped = self._junk = self._gaps = self._dropped_gap = 0
+
+    def stats(self) -> ReassemblerStats:
+        return ReassemblerStats(
+            self._payloads, self._bytes, self._units, self._keyframes, self._skipped, self._junk,
+            self._gaps, self._dropped_gap, self._synced,
+        )  # fmt: skip
+
+    def mark_gap(self) -> None:
+        """Data was lost (known to the caller): drop the unit in progress and wait for a keyframe."""
+        self._gaps += 1
+        if self._au_vcl or (self._in_nal and nal_type(bytes(self._buf[:5])) in (NAL_SLICE, NAL_IDR)):
+            self._dropped_gap += 1
+        self._au, self._au_vcl, self._au_idr = [], False, False
+        self._buf.clear()
+        self._in_nal = False
+        self._need_keyframe = True
+
+    def feed(self, payload: bytes, stamp_ns: int) -> list[AccessUnit]:
+        """Add one datagram's payload; returns the access units it completed (often none or one)."""
+        out: list[AccessUnit] = []
+        self._payloads += 1
+        self._bytes += len(payload)
+        if self._tello and self._prev_short and not self._in_nal_start(payload):
+            # The previous datagram ended a picture, so this one must begin a NAL: something was lost.
+            self.mark_gap()
+        old_len = len(self._buf)
+        self._buf += payload
+        new_start = old_len  # index in _buf where this payload's bytes begin
+        pos = max(3, old_len - 2) if self._in_nal else 0
+        while True:
+            i = self._buf.find(_SC3, pos)
+            if i < 0:
+                break
+            start = i - 1 if i > 0 and self._buf[i - 1] == 0 else i
+            if self._in_nal and start >= 3:
+                nal = bytes(self._buf[:start])
+                self._on_nal(nal, stamp_ns if start > new_start else self._prev_stamp, out)
+            elif not self._in_nal:
+                self._junk += start
+            del self._buf[:start]
+            new_start -= start
+            self._in_nal = True
+            pos = 3
+        if not self._in_nal and len(self._buf) > 3:
+            # Junk: keep 3 bytes, which may be the beginning of a start code split across payloads.
+            self._junk += len(self._buf) - 3
+            del self._buf[:-3]
+        short = len(payload) < self._max_payload
+        self._max_payload = max(self._max_payload, len(payload))
+        if self._tello and short and self._in_nal:
+            # A short datagram ends the picture: its last NAL is complete now.
+            self._on_nal(bytes(self._buf), stamp_ns, out)
+            self._buf.clear()
+            self._in_nal = False
+            if self._au_vcl:
+                self._finish_au(out)
+        self._prev_short = short
+        self._prev_stamp = stamp_ns
+        return out
+
+    def flush(self) -> list[AccessUnit]:
+        """End of stream: complete the NAL and unit in progress."""
+        out: list[AccessUnit] = []
+        if self._in_nal:
+            self._on_nal(bytes(self._buf), self._prev_stamp, out)
+        else:
+            self._junk += len(self._buf)
+        self._buf.clear()
+        self._in_nal = False
+        if self._au_vcl:
+            self._finish_au(out)
+        return out
+
+    @staticmethod
+    def _in_nal_start(payload: bytes) -> bool:
+        return payload.startswith(_SC3) or payload.startswith(_SC4)
+
+    def _on_nal(self, nal: bytes, stamp_ns: int, out: list[AccessUnit]) -> None:
+        t = nal_type(nal)
+        if t < 0:
+            return  # two start codes in a row
+        vcl = t in (NAL_SLICE, NAL_IDR)
+        if self._au_vcl and (t in _AU_OPENERS or (vcl and _first_mb_is_zero(nal))):
+            self._finish_au(out)
+        self._au.append(nal)
+        self._au_vcl |= vcl
+        self._au_idr |= t == NAL_IDR
+        self._au_stamp = stamp_ns
+        if t == NAL_SPS:
+            self._sps = nal
+        elif t == NAL_PPS:
+            self._pps = nal
+
+    def _finish_au(self, out: list[AccessUnit]) -> None:
+        nals, keyframe, stamp = self._au, self._au_idr, self._au_stamp
+        self._au, self._au_vcl, self._au_idr = [], False, False
+        if not self._synced:
+            if not (keyframe and self._sps is not None and self._pps is not None):
+                self._skipped += 1
+                return
+            self._synced = True
+        if self._need_keyframe:
+            if not keyframe:
+                self._dropped_gap += 1
+                return
+            self._need_keyframe = False
+        if keyframe:
+            types = {nal_type(n) for n in nals}
+            head = [p for p, k in ((self._sps, NAL_SPS), (self._pps, NAL_PPS)) if k not in types and p is not None]
+            nals = head + nals
+            self._keyframes += 1
+        self._units += 1
+        out.append(AccessUnit(stamp, b"".join(nals), keyframe))
+
+
+@dataclass(frozen=True)
+class DecoderStats:
+    units: int  # access units given to decode()
+    pictures: int  # pictures decoded
+    errors: int  # units FFmpeg refused
+    dropped_until_keyframe: int  # units not decoded because a keyframe was awaited
+
+    @property
+    def saw_picture(self) -> bool:
+        return self.pictures > 0
+
+
+class H264Decoder:
+    """Decodes AccessUnits with PyAV, one unit per ``av.Packet`` (no parser latency), BGR output.
+
+    Starts at a keyframe; after a decode error or ``mark_gap()`` it drops units until the next keyframe.
+    Not thread-safe: one decoding thread owns it.
+    """
+
+    def __init__(self) -> None:
+        self._ctx = av.CodecContext.create("h264", "r")
+        self._need_keyframe = True
+        self._units = self._pictures = self._errors = self._dropped = 0
+
+    def stats(self) -> DecoderStats:
+        return DecoderStats(self._units, self._pictures, self._errors, self._dropped)
+
+    def mark_gap(self) -> None:
+        """Units were lost before the next one: resume at the next keyframe."""
+        self._need_keyframe = True
+
+    def decode(self, unit: AccessUnit) -> list[VideoFrame]:
+        """Decode one unit; the frames carry the unit's stamp and a running picture index."""
+        self._units += 1
+        if self._need_keyframe and not unit.keyframe:
+            self._dropped += 1
+            return []
+        try:
+            frames = self._ctx.decode(av.Packet(unit.data))
+        except av.FFmpegError as e:
+            self._errors += 1
+            self._need_keyframe = True
+            log.debug("h264 decode error (waiting for a keyframe): %s", e)
+            return []
+        self._need_keyframe = False
+        return self._convert(frames, unit.stamp_ns)
+
+    def flush(self, stamp_ns: int) -> list[VideoFrame]:
+        """End of stream: pictures the codec still holds (none for the Tello's B-frame-less stream)."""
+        try:
+            frames = self._ctx.decode(None)
+        except av.FFmpegError:
+            return []
+        return self._convert(frames, stamp_ns)
+
+    def _convert(self, frames: Iterable[av.VideoFrame], stamp_ns: int) -> list[VideoFrame]:
+        out = []
+        for f in frames:
+            out.append(VideoFrame(stamp_ns, self._pictures, f.to_ndarray(format="bgr24")))
+            self._pictures += 1
+        return out
+
+
+@dataclass(frozen=True)
+class VideoStats:
+    packets: int  # datagrams from the drone
+    foreign: int  # datagrams from other addresses, ignored
+    queue_dropped: int  # units dropped because the decoder fell behind (oldest first)
+    reassembler: ReassemblerStats
+    decoder: DecoderStats
+
+
+class VideoReceiver:
+    """Receives video on ``local_addr``: a receive thread reassembles, a decode thread decodes.
+
+    Units pass through a queue of ``queue_size``; when it is full the oldest is dropped (counted) and the
+    decoder resumes at the next keyframe. Only the newest VideoFrame is kept (``latest()``,
+    ``wait_frame()``); its stamp is the receive time of its unit's last datagram (``clock``, monotonic
+    ns). Every unit also goes to ``observer.on_access_unit``. A failure of either thread is re-raised by
+    ``check()`` as WorkerFailed.
+    """
+
+    def __init__(
+        self,
+        drone_ip: str | None,
+        local_addr: tuple[str, int] = ("0.0.0.0", 11111),
+        observer: LinkObserver | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+        queue_size: int = 8,
+        tello_packets: bool = True,
+    ) -> None:
+        if queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        self._drone_ip = drone_ip
+        self._observer = observer
+        self._clock = clock
+        self._queue_size = queue_size
+        self._reassembler = H264Reassembler(tello_packets=tello_packets)
+        self._decoder = H264Decoder()
+        self._sock = bind_udp(local_addr, "video")
+        self._sock.settimeout(0.1)
+        self._lock = threading.Lock()
+        self._units_cv = threading.Condition(self._lock)  # queue not empty / stop
+        self._frame_cv = threading.Condition(self._lock)  # new frame / failure
+        self._queue: collections.deque[AccessUnit] = collections.deque()
+        self._gap_pending = False
+        self._latest: VideoFrame | None = None
+        self._packets = self._foreign = self._queue_dropped = 0
+        self._error: BaseException | None = None
+        self._stop = threading.Event()
+        self._rx = threading.Thread(target=self._guard, args=(self._receive_loop,), name="tello-video-rx", daemon=True)
+        self._dec = threading.Thread(target=self._guard, args=(self._decode_loop,), name="tello-video-dec", daemon=True)
+        self._rx.start()
+        self._dec.start()
+
+    @property
+    def local_addr(self) -> tuple[str, int]:
+        return self._sock.getsockname()
+
+    def latest(self) -> VideoFrame | None:
+        with self._lock:
+            return self._latest
+
+    def wait_frame(self, after_index: int = -1, timeout_s: float = 1.0) -> VideoFrame | None:
+        """The newest frame whose index is > ``after_index``, waiting up to ``timeout_s``; None on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self._latest is None or self._latest.index <= after_index:
+                self._raise_if_failed()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._frame_cv.wait(min(left, 0.1))
+            return self._latest
+
+    def stats(self) -> VideoStats:
+        with self._lock:
+            return VideoStats(
+                self._packets, self._foreign, self._queue_dropped, self._reassembler.stats(), self._decoder.stats()
+            )
+
+    def check(self) -> None:
+        with self._lock:
+            self._raise_if_failed()
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._lock:
+            self._units_cv.notify_all()
+        self._rx.join(timeout=2.0)
+        self._dec.join(timeout=2.0)
+        self._sock.close()
+
+    # ------------------------------------------------------------------ threads
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise WorkerFailed(f"video receiver failed: {self._error!r}") from self._error
+
+    def _guard(self, loop: Callable[[], None]) -> None:
+        try:
+            loop()
+        except Exception as e:
+            if isinstance(e, OSError) and self._stop.is_set():
+                return  # the socket closed on purpose
+            log.exception("video thread failed")
+            with self._lock:
+                if self._error is None:
+                    self._error = e
+                self._frame_cv.notify_all()
+            self._stop.set()
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                payload, addr = self._sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            stamp_ns = self._clock()
+            if self._drone_ip is not None and addr[0] != self._drone_ip:
+                with self._lock:
+                    self._foreign += 1
+                continue
+            with self._lock:
+                self._packets += 1
+                units = self._reassembler.feed(payload, stamp_ns)
+            for unit in units:
+                if self._observer is not None:
+                    self._observer.on_access_unit(unit)
+                with self._lock:
+                    if len(self._queue) >= self._queue_size:
+                        self._queue.popleft()
+                        self._queue_dropped += 1
+                        self._gap_pending = True  # the decoder must not decode past a missing unit
+                    self._queue.append(unit)
+                    self._units_cv.notify()
+
+    def _decode_loop(self) -> None:
+        while True:
+            with self._lock:
+                while not self._queue and not self._stop.is_set():
+                    self._units_cv.wait(0.2)
+                if self._stop.is_set():
+                    return
+                unit = self._queue.popleft()
+                gap, self._gap_pending = self._gap_pending, False
+            if gap:
+                self._decoder.mark_gap()
+            frames = self._decoder.decode(unit)  # outside the lock: the receiver must never wait on FFmpeg
+            if frames:
+                with self._lock:
+                    self._latest = frames[-1]
+                    self._frame_cv.notify_all()
