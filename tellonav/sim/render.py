@@ -1,0 +1,524 @@
+"""The simulated Tello camera: renders what the camera sees of a course. Pure: no I/O, no clock.
+
+Frames: ``world_T_cam`` is the pose of the optical camera frame (x right, y down, z forward) in the world
+(z up); markers live in ``marker<id>`` (x right, y up along the printed image, z out of the face). Pixel
+(0, 0) has its centre at (0, 0), OpenCV's convention; lengths are metres.
+
+How it works. Every pixel's ray is precomputed once per camera by inverting OpenCV's plumb-bob model
+(``cv2.undistortPoints`` iterated to convergence), so a pixel u shows exactly the point whose
+``cv2.projectPoints`` is u. Per frame:
+
+* the room box (floor, four walls, ceiling) is ray-cast at ``1 / background_scale`` resolution and sampled
+  from one mip-mapped texture atlas with a single ``cv2.remap`` (the mip level per pixel follows the
+  footprint of the pixel on the surface, so textures do not alias), then upsampled;
+* every marker facing the camera is ray-cast inside its bounding box on a ``supersample`` x
+  ``supersample`` grid of sub-pixel rays, sampled bilinearly from a cell-aligned marker texture of the
+  right mip level and box-averaged down to pixels: edges are area-correct and land on the true projection;
+* then blur, exposure/vignetting and sensor noise, in that order.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tellonav.camera import CameraModel
+from tellonav.course import Course, CourseMarker
+from tellonav.errors import ConfigError
+from tellonav.geometry import Transform
+from tellonav.markers import aruco_dictionary, marker_image
+
+# Mip levels of the room atlas (level k has 1/2**k of level 0's texel density).
+_ROOM_LEVELS = 7
+# Texels of repeated edge around every atlas tile so bilinear sampling never reads a neighbour.
+_TILE_PAD = 2
+# Transparent texels around every marker texture so its alpha falls to 0 bilinearly at the quiet zone edge.
+_MARKER_MARGIN = 2
+# Printed marker grey levels before exposure: ink is not 0 and paper is not 255.
+_INK = 28.0
+_PAPER = 228.0
+_NEAR_M = 1e-3
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """How the simulated camera degrades the ideal image. Pixels and grey levels (0..255)."""
+
+    noise_sigma: float = 2.0  # std of additive sensor noise per channel, grey levels (needs an rng)
+    blur_sigma_px: float = 0.0  # gaussian (defocus) blur, pixels; 0 = off
+    motion_blur_px: float = 0.0  # length of a linear motion-blur streak, pixels; 0 = off
+    motion_blur_angle_deg: float = 0.0  # direction of the streak in the image, 0 = along +x
+    exposure_gain: float = 1.0  # multiplies the radiance
+    exposure_offset: float = 0.0  # added after the gain, grey levels
+    vignetting: bool = False
+    vignetting_strength: float = 0.3  # fraction of light lost at the image corners
+    supersample: int = 2  # sub-pixel rays per pixel axis on markers (1 = one ray per pixel)
+    background_scale: int = 2  # room rendered at 1/scale resolution, then upsampled (1 = full)
+    texels_per_m: float = 256.0  # room texture density at mip level 0 (lowered for very large rooms)
+    room_texture_budget: int = 12_000_000  # most level-0 room texels
+    quiet_zone_cells: int = 1  # white margin around each marker, in marker cells (>= 1)
+    max_marker_cell_px: int = 128  # finest marker mip: texels per marker cell
+    texture_seed: int = 0  # seeds the procedural room textures
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.noise_sigma >= 0, "noise_sigma must be >= 0"),
+            (self.blur_sigma_px >= 0, "blur_sigma_px must be >= 0"),
+            (self.motion_blur_px >= 0, "motion_blur_px must be >= 0"),
+            (self.exposure_gain > 0, "exposure_gain must be > 0"),
+            (0.0 <= self.vignetting_strength < 1.0, "vignetting_strength must be in [0, 1)"),
+            (self.supersample in (1, 2, 3, 4), "supersample must be 1, 2, 3 or 4"),
+            (self.background_scale in (1, 2, 4), "background_scale must be 1, 2 or 4"),
+            (self.texels_per_m > 0, "texels_per_m must be > 0"),
+            (self.room_texture_budget >= 10_000, "room_texture_budget must be >= 10000"),
+            (self.quiet_zone_cells >= 1, "quiet_zone_cells must be >= 1"),
+            (
+                self.max_marker_cell_px >= 1 and self.max_marker_cell_px & (self.max_marker_cell_px - 1) == 0,
+                "max_marker_cell_px must be a power of two",
+            ),
+        ]
+        for ok, what in checks:
+            if not ok:
+                raise ConfigError(f"render options: {what}")
+
+
+def pixel_rays(camera: CameraModel, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised undistorted ray (x, y, 1) in the camera frame of every pixel position (vs x us grid).
+
+    ``us``/``vs`` are pixel coordinates (OpenCV centre convention). Returns float64 x and y of shape
+    (len(vs), len(us)) such that ``cv2.projectPoints([x, y, 1])`` gives back (u, v).
+    """
+    U, V = np.meshgrid(np.asarray(us, np.float64), np.asarray(vs, np.float64))
+    pts = np.stack([U.ravel(), V.ravel()], axis=1).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-9)
+    und = cv2.undistortPoints(pts, camera.K, camera.D, None, None, None, crit).reshape(U.shape + (2,))
+    return und[..., 0], und[..., 1]
+
+
+def distort_normalised(camera: CameraModel, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of normalised points (x, y) = (X/Z, Y/Z): OpenCV's model (plumb-bob or rational)."""
+    d = list(camera.dist) + [0.0] * (8 - len(camera.dist))
+    k1, k2, p1, p2, k3, k4, k5, k6 = d[:8]
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return camera.fx * xd + camera.cx, camera.fy * yd + camera.cy
+
+
+# --------------------------------------------------------------------------------------------------
+# Procedural room textures (built once per renderer from a seeded generator).
+
+
+def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np.ndarray:
+    """Zero-mean, unit-ish noise with features about ``cell`` texels wide (float32)."""
+    h, w = shape
+    gh, gw = max(2, int(h / cell) + 2), max(2, int(w / cell) + 2)
+    g = rng.standard_normal((gh, gw)).astype(np.float32)
+    return cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC)
+
+
+def _floor_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
+    """Laminate planks along x (0.19 m x 1.2 m, staggered), wood grain and seams. BGR uint8."""
+    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    ys /= rho
+    xs /= rho
+    plank_w, plank_l = 0.19, 1.2
+    row = np.floor(ys / plank_w)
+    shift = (row * 0.37 % 1.0) * plank_l
+    col = np.floor((xs + shift) / plank_l)
+    pid = (row * 7919 + col * 104729).astype(np.int64) % 997
+    tone = rng.uniform(-22, 22, 997).astype(np.float32)[pid]
+    grain = _smooth_noise(rng, (max(2, h // 1), max(2, w // 24)), 1.5)
+    grain = cv2.resize(grain, (w, h), interpolation=cv2.INTER_LINEAR) * 9.0
+    fine = _smooth_noise(rng, (h, w), 2.0) * 4.0
+    blotch = _smooth_noise(rng, (h, w), 0.6 * rho) * 8.0
+    seam_y = np.abs(ys / plank_w - np.round(ys / plank_w)) * plank_w
+    seam_x = np.abs((xs + shift) / plank_l - np.round((xs + shift) / plank_l)) * plank_l
+    seam = ((seam_y < 0.0025) | (seam_x < 0.0025)).astype(np.float32)
+    seam = cv2.GaussianBlur(seam, (0, 0), 0.7) * 45.0
+    lum = tone + grain + fine + blotch - seam
+    base = np.array([78.0, 118.0, 160.0], np.float32)  # BGR, a mid oak
+    img = base[None, None, :] * (1.0 + lum[..., None] / 130.0)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _wall_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
+    """Painted wall (rows from the ceiling down) with a skirting board at the floor. BGR uint8."""
+    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    mottle = _smooth_noise(rng, (h, w), 0.4 * rho) * 6.0 + _smooth_noise(rng, (h, w), 3.0) * 2.5
+    base = np.array([196.0, 204.0, 210.0], np.float32)
+    img = base[None, None, :] + mottle[..., None]
+    z_from_floor = (h - 0.5 - np.arange(h, dtype=np.float32)) / rho
+    skirting = z_from_floor < 0.08
+    img[skirting] = np.array([232.0, 235.0, 236.0], np.float32)
+    img[(z_from_floor >= 0.08) & (z_from_floor < 0.09)] *= 0.7
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _ceiling_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
+    """Suspended ceiling tiles (0.6 m grid). BGR uint8."""
+    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    grid = (np.abs(ys / rho / 0.6 - np.round(ys / rho / 0.6)) < 0.012) | (
+        np.abs(xs / rho / 0.6 - np.round(xs / rho / 0.6)) < 0.012
+    )
+    lum = 222.0 + _smooth_noise(rng, (h, w), 3.0) * 4.0 - grid * 40.0
+    return np.clip(np.repeat(lum[..., None], 3, axis=2), 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class _Face:
+    """One room face: the plane ``axis = value`` and its texture axes (metres from ``origin``)."""
+
+    axis: int
+    value: float
+    u_axis: int
+    v_axis: int
+    u_origin: float
+    v_origin: float
+    v_sign: float  # +1: texture rows grow with the v axis; -1: they shrink (walls: rows from the top)
+
+
+class _RoomAtlas:
+    """Mip-mapped textures of the six faces packed into one BGR image, with per-(face, level) offsets."""
+
+    def __init__(self, course: Course, options: RenderOptions) -> None:
+        lo, hi = np.array(course.room.min_m), np.array(course.room.max_m)
+        size = hi - lo
+        area = 2 * (size[0] * size[1] + size[0] * size[2] + size[1] * size[2])
+        rho = min(options.texels_per_m, math.sqrt(options.room_texture_budget / area))
+        self.rho = rho
+        rng = np.random.default_rng(options.texture_seed)
+        # Faces 0..5: x=min, x=max, y=min, y=max, z=min (floor), z=max (ceiling).
+        self.faces: list[_Face] = []
+        textures: list[np.ndarray] = []
+        for axis in range(3):
+            for side, value in ((0, lo[axis]), (1, hi[axis])):
+                if axis == 2:
+                    face = _Face(2, value, 0, 1, lo[0], lo[1], 1.0)
+                    make = _floor_texture if side == 0 else _ceiling_texture
+                    tex = make(rng, size[0], size[1], rho)
+                else:
+                    ua = 1 - axis  # walls x=const run along y, walls y=const along x
+                    face = _Face(axis, value, ua, 2, lo[ua], hi[2], -1.0)
+                    tex = _wall_texture(rng, size[ua], size[2], rho)
+                self.faces.append(face)
+                textures.append(tex)
+        tiles: list[tuple[int, int, np.ndarray]] = []
+        for f, tex in enumerate(textures):
+            level = tex
+            for lev in range(_ROOM_LEVELS):
+                tiles.append((f, lev, cv2.copyMakeBorder(level, *(4 * [_TILE_PAD]), cv2.BORDER_REPLICATE)))
+                nh, nw = max(1, level.shape[0] // 2), max(1, level.shape[1] // 2)
+                level = cv2.resize(level, (nw, nh), interpolation=cv2.INTER_AREA)
+        # Shelf packing, tallest first.
+        width = max(2048, max(t[2].shape[1] for t in tiles))
+        order = sorted(range(len(tiles)), key=lambda i: -tiles[i][2].shape[0])
+        x = y = shelf_h = 0
+        self.offset = np.zeros((6, _ROOM_LEVELS, 2))
+        self.tile_size = np.zeros((6, _ROOM_LEVELS, 2))
+        self.level_scale = np.zeros((6, _ROOM_LEVELS))
+        places = []
+        for i in order:
+            f, lev, t = tiles[i]
+            th, tw = t.shape[:2]
+            if x + tw > width:
+                x, y, shelf_h = 0, y + shelf_h, 0
+            places.append((i, x, y))
+            # Texel coordinates of the level, relative to the atlas (centre convention).
+            self.offset[f, lev] = (x + _TILE_PAD, y + _TILE_PAD)
+            self.tile_size[f, lev] = (tw - 2 * _TILE_PAD, th - 2 * _TILE_PAD)
+            self.level_scale[f, lev] = textures[f].shape[1] / max(1, tw - 2 * _TILE_PAD)
+            x += tw
+            shelf_h = max(shelf_h, th)
+        self.image = np.zeros((y + shelf_h, width, 3), np.uint8)
+        for i, px, py in places:
+            t = tiles[i][2]
+            self.image[py : py + t.shape[0], px : px + t.shape[1]] = t
+        if max(self.image.shape[:2]) >= 32000:
+            raise ConfigError(f"room {course.name!r} is too large for the texture atlas")
+        # Per (face, level): texel density (texels per metre).
+        self.density = rho / self.level_scale
+
+
+class _MarkerTextures:
+    """Cell-aligned (ink, alpha) textures of one dictionary, made on first use per (id, cells_px)."""
+
+    def __init__(self, dictionary: str, quiet_zone_cells: int) -> None:
+        self.dictionary = dictionary
+        self.quiet = quiet_zone_cells
+        self.cells = aruco_dictionary(dictionary).markerSize + 2  # marker proper incl. its black border
+        self.total_cells = self.cells + 2 * quiet_zone_cells
+        self._cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def get(self, marker_id: int, cell_px: int) -> np.ndarray:
+        key = (marker_id, cell_px)
+        tex = self._cache.get(key)
+        if tex is None:
+            img = marker_image(self.dictionary, marker_id, self.total_cells * cell_px, self.quiet)
+            ink = (_INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)).round().astype(np.uint8)
+            m = _MARKER_MARGIN
+            tex = np.zeros((ink.shape[0] + 2 * m, ink.shape[1] + 2 * m, 2), np.uint8)
+            tex[m:-m, m:-m, 0] = ink
+            tex[m:-m, m:-m, 1] = 255
+            self._cache[key] = tex
+        return tex
+
+
+class Renderer:
+    """Renders the course as the camera sees it: ``render(world_T_cam, rng) -> (H, W, 3) BGR uint8``."""
+
+    def __init__(self, course: Course, camera: CameraModel, options: RenderOptions | None = None) -> None:
+        self.course = course
+        self.camera = camera
+        self.options = options or RenderOptions()
+        if camera.width <= 0 or camera.height <= 0:
+            raise ConfigError(f"camera {camera.name!r} has no image size")
+        o = self.options
+        w, h = camera.width, camera.height
+        self.f_px = 0.5 * (camera.fx + camera.fy)
+        # Sub-pixel rays for markers: sample i of pixel u at u + (i + 0.5) / s - 0.5.
+        s = o.supersample
+        us = (np.arange(s * w) + 0.5) / s - 0.5
+        vs = (np.arange(s * h) + 0.5) / s - 0.5
+        x, y = pixel_rays(camera, us, vs)
+        self._ss_xy = np.stack([x, y], axis=2).astype(np.float32)  # (sH, sW, 2)
+        # Background rays at the centres of blocks of b x b pixels.
+        b = o.background_scale
+        if w % b or h % b:
+            raise ConfigError(f"image size {w}x{h} is not a multiple of background_scale {b}")
+        bu = b * np.arange(w // b) + (b - 1) / 2.0
+        bv = b * np.arange(h // b) + (b - 1) / 2.0
+        bx, by = pixel_rays(camera, bu, bv)
+        n = bx.size
+        self._bg_shape = bx.shape
+        self._bg_rays = np.empty((3, n), np.float32)
+        self._bg_rays[0] = bx.ravel()
+        self._bg_rays[1] = by.ravel()
+        self._bg_rays[2] = 1.0
+        self._bg_norm = np.sqrt(bx * bx + by * by + 1.0).astype(np.float32).ravel()
+        # Normalised extent of the image (for clipping marker outlines before distorting them).
+        self._xy_min = self._ss_xy.reshape(-1, 2).min(axis=0).astype(np.float64)
+        self._xy_max = self._ss_xy.reshape(-1, 2).max(axis=0).astype(np.float64)
+        self._atlas = _RoomAtlas(course, o)
+        self._markers = _MarkerTextures(course.dictionary, o.quiet_zone_cells)
+        self._noise_luts = self._make_noise_luts(o.noise_sigma)
+        self._vignette = self._make_vignette() if o.vignetting else None
+        self._motion_kernel = self._make_motion_kernel() if o.motion_blur_px > 0 else None
+
+    # ----------------------------------------------------------------------------------------------
+    def render(self, world_T_cam: Transform, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The camera image at ``world_T_cam`` (optical frame in the world). Noise only with an ``rng``."""
+        img = self._render_room(world_T_cam)
+        cam_T_world = world_T_cam.inverse()
+        for marker, cam_T_marker in self._visible_markers(cam_T_world):
+            self._draw_marker(img, marker, cam_T_marker)
+        return self._postprocess(img, rng)
+
+    # ----------------------------------------------------------------------------------------------
+    def _render_room(self, world_T_cam: Transform) -> np.ndarray:
+        room = self.course.room
+        lo = np.array(room.min_m, np.float64)
+        hi = np.array(room.max_m, np.float64)
+        # A camera leaving the box (a crash) would break the ray casting: keep it just inside.
+        c = np.clip(world_T_cam.t, lo + 1e-4, hi - 1e-4)
+        d = world_T_cam.R.astype(np.float32) @ self._bg_rays  # (3, N) world directions, |d| = |ray|
+        # Inverse hit distance along each axis: max of the two walls' values, only one is positive.
+        alpha = (1.0 / (hi - c)).astype(np.float32)[:, None]
+        beta = (1.0 / (lo - c)).astype(np.float32)[:, None]
+        q = np.maximum(d * alpha, d * beta)
+        axis = np.argmax(q, axis=0)
+        qmax = np.take_along_axis(q, axis[None], 0)[0]
+        t = 1.0 / np.maximum(qmax, 1e-12)
+        positive = np.take_along_axis(d, axis[None], 0)[0] > 0
+        face = axis * 2 + positive
+        p = c.astype(np.float32)[:, None] + d * t
+        a = self._atlas
+        ua = np.array([fc.u_axis for fc in a.faces])[face]
+        va = np.array([fc.v_axis for fc in a.faces])[face]
+        pu = np.take_along_axis(p, ua[None], 0)[0] - np.array([fc.u_origin for fc in a.faces], np.float32)[face]
+        pv = (p[2] - hi[2]) * -1.0
+        floorish = face >= 4
+        pv = np.where(floorish, np.take_along_axis(p, va[None], 0)[0] - lo[1], pv).astype(np.float32)
+        # Footprint of one background pixel on the surface (major axis), metres.
+        dist_axis = np.abs(np.array([fc.value for fc in a.faces]) - c[[fc.axis for fc in a.faces]])[face]
+        fp = self.options.background_scale * t * t * self._bg_norm / (self.f_px * np.maximum(dist_axis, 1e-6))
+        level = np.clip(np.ceil(np.log2(np.maximum(fp * a.rho, 1e-9))), 0, _ROOM_LEVELS - 1).astype(np.int64)
+        dens = a.density[face, level]
+        size = a.tile_size[face, level]
+        mu = np.clip(pu * dens - 0.5, -0.5, size[:, 0] - 0.5) + a.offset[face, level, 0]
+        mv = np.clip(pv * dens - 0.5, -0.5, size[:, 1] - 0.5) + a.offset[face, level, 1]
+        shape = self._bg_shape
+        bg = cv2.remap(
+            a.image,
+            mu.astype(np.float32).reshape(shape),
+            mv.astype(np.float32).reshape(shape),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        if self.options.background_scale != 1:
+            bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
+        return bg
+
+    # ----------------------------------------------------------------------------------------------
+    def _visible_markers(self, cam_T_world: Transform) -> list[tuple[CourseMarker, Transform]]:
+        """Markers whose face points at the camera, farthest first (nearer ones paint over)."""
+        found = []
+        for m in self.course.markers:
+            cam_T_marker = cam_T_world * m.world_T_marker
+            marker_T_cam_t = -(cam_T_marker.R.T @ cam_T_marker.t)
+            if marker_T_cam_t[2] <= 1e-6:
+                continue  # seen from behind (or edge-on): a real print shows only its back
+            found.append((float(np.linalg.norm(cam_T_marker.t)), m, cam_T_marker))
+        found.sort(key=lambda e: -e[0])
+        return [(m, T) for _, m, T in found]
+
+    def _marker_bbox(self, cam_T_marker: Transform, half_m: float) -> tuple[int, int, int, int] | None:
+        """Pixel box (x0, y0, x1, y1), exclusive ends, holding the marker's projection; None if unseen."""
+        corners = np.array([[-half_m, half_m, 0], [half_m, half_m, 0], [half_m, -half_m, 0], [-half_m, -half_m, 0]])
+        poly = list(cam_T_marker.apply(corners))
+        poly = _clip(poly, lambda p: p[2] - _NEAR_M)
+        if not poly:
+            return None
+        pts = [p[:2] / p[2] for p in poly]
+        (x0, y0), (x1, y1) = self._xy_min - 0.05, self._xy_max + 0.05
+        for fn in (
+            lambda p: p[0] - x0,
+            lambda p: x1 - p[0],
+            lambda p: p[1] - y0,
+            lambda p: y1 - p[1],
+        ):
+            pts = _clip(pts, fn)
+            if not pts:
+                return None
+        # Straight edges in normalised coordinates curve slightly once distorted: sample them densely.
+        arr = np.array(pts)
+        nxt = np.roll(arr, -1, axis=0)
+        s = np.linspace(0.0, 1.0, 9)[:, None, None]
+        dense = (arr[None] * (1 - s) + nxt[None] * s).reshape(-1, 2)
+        u, v = distort_normalised(self.camera, dense[:, 0], dense[:, 1])
+        bx0 = max(0, math.floor(u.min()) - 2)
+        by0 = max(0, math.floor(v.min()) - 2)
+        bx1 = min(self.camera.width, math.ceil(u.max()) + 3)
+        by1 = min(self.camera.height, math.ceil(v.max()) + 3)
+        if bx1 <= bx0 or by1 <= by0:
+            return None
+        return bx0, by0, bx1, by1
+
+    def _draw_marker(self, img: np.ndarray, marker: CourseMarker, cam_T_marker: Transform) -> None:
+        tex_info = self._markers
+        cell_m = marker.size_m / tex_info.cells
+        half_m = 0.5 * tex_info.total_cells * cell_m
+        box = self._marker_bbox(cam_T_marker, half_m + _MARKER_MARGIN * cell_m / 1.0)
+        if box is None:
+            return
+        x0, y0, x1, y1 = box
+        s = self.options.supersample
+        # Mip level: texel about the size of a sub-pixel footprint (geometric mean of its two axes).
+        marker_T_cam = cam_T_marker.inverse()
+        dist_m = float(np.linalg.norm(cam_T_marker.t))
+        cos_view = max(1e-3, float(marker_T_cam.t[2]) / max(dist_m, 1e-9))
+        footprint_m = dist_m / (self.f_px * s) / math.sqrt(cos_view)
+        cell_px = 2 ** math.floor(math.log2(max(1.0, cell_m / footprint_m)))
+        cell_px = int(min(cell_px, self.options.max_marker_cell_px))
+        tex = tex_info.get(marker.marker_id, cell_px)
+        # Homography from the camera ray (x, y, 1) to texture coordinates (centre convention).
+        R, tm = marker_T_cam.R, marker_T_cam.t
+        plane = np.array([-tm[2] * R[0] + tm[0] * R[2], -tm[2] * R[1] + tm[1] * R[2], R[2]])
+        k = cell_px / cell_m
+        off = 0.5 * tex_info.total_cells * cell_px + _MARKER_MARGIN - 0.5
+        A = np.array([[k, 0.0, off], [0.0, -k, off], [0.0, 0.0, 1.0]])
+        Hm = -(A @ plane)  # sign: the denominator is positive for rays hitting the front of the plane
+        rays = self._ss_xy[s * y0 : s * y1, s * x0 : s * x1]
+        rx, ry = rays[..., 0], rays[..., 1]
+        Hf = Hm.astype(np.float32)
+        W = Hf[2, 0] * rx + Hf[2, 1] * ry + Hf[2, 2]
+        valid = W > 1e-9
+        inv = np.where(valid, 1.0 / np.where(valid, W, 1.0), 0.0).astype(np.float32)
+        mu = (Hf[0, 0] * rx + Hf[0, 1] * ry + Hf[0, 2]) * inv
+        mv = (Hf[1, 0] * rx + Hf[1, 1] * ry + Hf[1, 2]) * inv
+        mu[~valid] = -10.0
+        mv[~valid] = -10.0
+        samples = cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        samples = samples.astype(np.float32)
+        if s > 1:
+            samples = cv2.resize(samples, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+        ink = samples[..., 0:1]
+        alpha = samples[..., 1:2] * (1.0 / 255.0)
+        patch = img[y0:y1, x0:x1].astype(np.float32)
+        # The ink channel is pre-multiplied by alpha (0 outside the print).
+        out = patch * (1.0 - alpha) + ink
+        img[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+    # ----------------------------------------------------------------------------------------------
+    def _make_noise_luts(self, sigma: float) -> tuple[np.ndarray, np.ndarray] | None:
+        if sigma <= 0:
+            return None
+        nd = statistics.NormalDist(0.0, sigma)
+        z = np.array([round(nd.inv_cdf((k + 0.5) / 256.0)) for k in range(256)])
+        return np.clip(z, 0, 255).astype(np.uint8), np.clip(-z, 0, 255).astype(np.uint8)
+
+    def _make_vignette(self) -> np.ndarray:
+        cam = self.camera
+        ys, xs = np.mgrid[0 : cam.height, 0 : cam.width].astype(np.float32)
+        r2 = ((xs - cam.cx) / cam.fx) ** 2 + ((ys - cam.cy) / cam.fy) ** 2
+        r2_corner = float(r2.max())
+        fac = 1.0 - self.options.vignetting_strength * r2 / r2_corner
+        return np.repeat(fac[..., None], 3, axis=2).astype(np.float32)
+
+    def _make_motion_kernel(self) -> np.ndarray:
+        length = self.options.motion_blur_px
+        n = math.ceil(length) | 1
+        k = np.zeros((n + 2, n + 2), np.float32)
+        c = (n + 1) / 2.0
+        ang = math.radians(self.options.motion_blur_angle_deg)
+        dx, dy = math.cos(ang), math.sin(ang)
+        # Accumulate a finely sampled segment of the given length through the kernel centre.
+        for s in np.linspace(-length / 2, length / 2, 8 * n + 1):
+            px, py = c + s * dx, c + s * dy
+            ix, iy = math.floor(px), math.floor(py)
+            fx, fy = px - ix, py - iy
+            k[iy, ix] += (1 - fx) * (1 - fy)
+            k[iy, ix + 1] += fx * (1 - fy)
+            k[iy + 1, ix] += (1 - fx) * fy
+            k[iy + 1, ix + 1] += fx * fy
+        return k / k.sum()
+
+    def _postprocess(self, img: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+        o = self.options
+        if o.blur_sigma_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
+        if self._motion_kernel is not None:
+            img = cv2.filter2D(img, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
+        if self._vignette is not None:
+            img = cv2.multiply(img, self._vignette, scale=o.exposure_gain, dtype=cv2.CV_8U)
+            if o.exposure_offset:
+                img = cv2.convertScaleAbs(img, alpha=1.0, beta=o.exposure_offset)
+        elif o.exposure_gain != 1.0 or o.exposure_offset != 0.0:
+            img = cv2.convertScaleAbs(img, alpha=o.exposure_gain, beta=o.exposure_offset)
+        if rng is not None and self._noise_luts is not None:
+            raw = np.frombuffer(rng.bytes(img.size), np.uint8).reshape(img.shape)
+            pos, neg = self._noise_luts
+            img = cv2.add(img, cv2.LUT(raw, pos))
+            img = cv2.subtract(img, cv2.LUT(raw, neg))
+        return img
+
+
+def _clip(poly: list[np.ndarray], inside) -> list[np.ndarray]:
+    """Sutherland-Hodgman: the part of a convex polygon where ``inside(p) >= 0``."""
+    out: list[np.ndarray] = []
+    n = len(poly)
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        fa, fb = inside(a), inside(b)
+        if fa >= 0:
+            out.append(a)
+        if (fa >= 0) != (fb >= 0):
+            out.append(a + (b - a) * (fa / (fa - fb)))
+    return out
