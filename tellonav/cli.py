@@ -19,6 +19,7 @@ SUBCOMMAND_MODULES = (
     "tellonav.tello.cli",
     "tellonav.log.cli",
     "slam.cli",
+    "slam.service_cli",
     "tellonav.demo",
 )
 

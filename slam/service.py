@@ -1,0 +1,254 @@
+"""``tellonav slam``: the live localisation service.
+
+Reads video and state from the drone (a Tello or the simulator, through the driver) or replays a
+flight log, runs detection and the estimator on the newest frame, and publishes over zenoh under
+``tellonav/<drone>/``: ``pose`` (every localised frame), ``map`` (when it changes, and as a queryable
+so a late subscriber gets it at once), ``detections``, ``state`` (the Tello state, for the controller),
+``health`` (once a second) and a liveliness token ``tellonav/<drone>/alive/slam``. Message encoding:
+slam/wire.py and the README. Estimates also go into the flight log beside the raw data.
+
+This module is an edge: sockets, zenoh, files, clocks and threads live here, the cores in slam.pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from slam import wire
+from slam.pipeline import SlamPipeline, StepResult
+from slam.types import MapEstimate
+from tellonav.bus import BusConfig, open_session, topic
+from tellonav.messages import TelloState
+
+log = logging.getLogger("tellonav.slam")
+
+HEALTH_PERIOD_NS = 1_000_000_000
+
+
+def state_json(state: TelloState) -> dict[str, Any]:
+    return {
+        "schema": "tellonav.state", "version": wire.VERSION, "stamp_ns": state.stamp_ns, "sdk": state.sdk,
+        "roll_rad": state.roll_rad, "pitch_rad": state.pitch_rad, "yaw_rad": state.yaw_rad,
+        "velocity_mps": list(state.velocity_mps), "accel_mps2": list(state.accel_mps2), "tof_m": state.tof_m,
+        "height_m": state.height_m, "baro_m": state.baro_m, "battery_frac": state.battery_frac,
+        "flight_time_s": state.flight_time_s, "temp_low_c": state.temp_low_c, "temp_high_c": state.temp_high_c,
+    }
+
+
+class SlamPublisher:
+    """The zenoh side of the service: publishers, the map queryable and the liveliness token."""
+
+    def __init__(self, session: Any, drone: str) -> None:
+        self.drone = drone
+        self._session = session
+        self._pose = session.declare_publisher(topic(drone, "pose"))
+        self._map = session.declare_publisher(topic(drone, "map"))
+        self._det = session.declare_publisher(topic(drone, "detections"))
+        self._health = session.declare_publisher(topic(drone, "health"))
+        self._state = session.declare_publisher(topic(drone, "state"))
+        self._map_bytes: bytes | None = None
+        self._lock = threading.Lock()
+        self._queryable = session.declare_queryable(topic(drone, "map"), self._answer_map)
+        self._token = session.liveliness().declare_token(topic(drone, "alive/slam"))
+
+    def _answer_map(self, query: Any) -> None:
+        with self._lock:
+            data = self._map_bytes
+        if data is not None:
+            query.reply(topic(self.drone, "map"), data)
+
+    def pose(self, data: bytes) -> None:
+        self._pose.put(data)
+
+    def map(self, data: bytes) -> None:
+        with self._lock:
+            self._map_bytes = data
+        self._map.put(data)
+
+    def detections(self, data: bytes) -> None:
+        self._det.put(data)
+
+    def health(self, data: bytes) -> None:
+        self._health.put(data)
+
+    def state(self, data: bytes) -> None:
+        self._state.put(data)
+
+    def close(self) -> None:
+        for entity in (self._token, self._queryable, self._pose, self._map, self._det, self._health, self._state):
+            try:
+                entity.undeclare()
+            except Exception as e:  # closing must not hide the reason the service stopped
+                log.debug("undeclare failed: %s", e)
+
+
+@dataclass(frozen=True)
+class Frame:
+    stamp_ns: int
+    image: np.ndarray
+
+
+class Stats:
+    """Per-frame latency bookkeeping for the health message (milliseconds)."""
+
+    def __init__(self, window: int = 300) -> None:
+        self.frames = 0
+        self.localised = 0
+        self.latency_ms: deque[float] = deque(maxlen=window)
+        self.frame_stamps: deque[int] = deque(maxlen=window)
+
+    def add(self, stamp_ns: int, latency_ms: float, localised: bool) -> None:
+        self.frames += 1
+        self.localised += int(localised)
+        self.latency_ms.append(latency_ms)
+        self.frame_stamps.append(stamp_ns)
+
+    def fps(self) -> float:
+        if len(self.frame_stamps) < 2 or self.frame_stamps[-1] == self.frame_stamps[0]:
+            return float("nan")
+        return (len(self.frame_stamps) - 1) * 1e9 / (self.frame_stamps[-1] - self.frame_stamps[0])
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.latency_ms, q)) if self.latency_ms else float("nan")
+
+
+class SlamService:
+    """Runs the pipeline on frames and states from a source and fans the results out.
+
+    ``source`` yields ``Frame`` or ``TelloState`` items. ``clock_ns`` is the edge's monotonic clock; the
+    latency of a frame is from its receive stamp (same clock) to the moment its pose is published.
+    """
+
+    def __init__(
+        self,
+        pipeline: SlamPipeline,
+        publisher: SlamPublisher | None,
+        flight_log: Any | None = None,
+        clock_ns: Any = time.monotonic_ns,
+        latency_from_stamp: bool = True,
+    ) -> None:
+        self.pipeline = pipeline
+        self.publisher = publisher
+        self.flight_log = flight_log
+        self.clock_ns = clock_ns
+        self.latency_from_stamp = latency_from_stamp
+        self.stats = Stats()
+        self.drone = publisher.drone if publisher else "replay"
+        self._last_health_ns = 0
+        self._last_state: TelloState | None = None
+        self.last_map: MapEstimate | None = None
+
+    def on_state(self, state: TelloState) -> None:
+        self.pipeline.on_state(state)
+        self._last_state = state
+        if self.publisher:
+            self.publisher.state(json.dumps(state_json(state)).encode())
+
+    def on_frame(self, frame: Frame) -> StepResult:
+        t0 = self.clock_ns()
+        result = self.pipeline.process_image(frame.image, frame.stamp_ns)
+        t1 = self.clock_ns()
+        latency_ms = ((t1 - frame.stamp_ns) if self.latency_from_stamp else (t1 - t0)) / 1e6
+        est = result.estimate
+        if self.publisher:
+            self.publisher.detections(wire.encode_detections(self.drone, result.detections))
+            if est is not None:
+                self.publisher.pose(wire.encode_pose(self.drone, est, latency_ms))
+            if result.map is not None:
+                self.publisher.map(wire.encode_map(self.drone, result.map))
+        if result.map is not None:
+            self.last_map = result.map
+        if self.flight_log is not None:
+            self._log(result, latency_ms, (t1 - t0) / 1e6)
+        self.stats.add(frame.stamp_ns, latency_ms, est is not None)
+        if t1 - self._last_health_ns >= HEALTH_PERIOD_NS:
+            self._last_health_ns = t1
+            self.publish_health(t1)
+        return result
+
+    def _log(self, result: StepResult, latency_ms: float, compute_ms: float) -> None:
+        fl = self.flight_log
+        est = result.estimate
+        if est is not None:
+            fl.write_pose("/slam/world_T_body", est.stamp_ns, "world", est.world_T_body)
+            fl.write_pose("/slam/world_T_cam", est.stamp_ns, "world", est.world_T_cam)
+            payload = json.loads(wire.encode_pose(self.drone, est, latency_ms))
+            payload["compute_ms"] = compute_ms
+            fl.write_json("/slam/pose", est.stamp_ns, payload, "tellonav.pose", {"type": "object"})
+        if result.map is not None:
+            fl.write_json("/slam/map", result.detections.stamp_ns,
+                          json.loads(wire.encode_map(self.drone, result.map)), "tellonav.map", {"type": "object"})
+        fl.write_json("/slam/detections", result.detections.stamp_ns,
+                      json.loads(wire.encode_detections(self.drone, result.detections)),
+                      "tellonav.detections", {"type": "object"})
+
+    def health(self, now_ns: int, status: str | None = None, message: str = "") -> wire.Health:
+        st = self.stats
+        if status is None:
+            status = "ok" if st.localised and st.frames else "searching"
+        state_age = None if self._last_state is None else (now_ns - self._last_state.stamp_ns) / 1e9
+        return wire.Health(self.drone, now_ns, status, message, st.frames, st.localised,
+                           st.percentile(50), st.percentile(99), st.fps(), state_age)
+
+    def publish_health(self, now_ns: int, status: str | None = None, message: str = "") -> None:
+        if self.publisher:
+            self.publisher.health(wire.encode_health(self.health(now_ns, status, message)))
+
+    def run(self, source: Iterator[Frame | TelloState], stop: threading.Event | None = None) -> None:
+        for item in source:
+            if stop is not None and stop.is_set():
+                break
+            if isinstance(item, TelloState):
+                self.on_state(item)
+            else:
+                self.on_frame(item)
+
+
+def live_source(tello: Any, stop: threading.Event, idle_s: float = 1.0) -> Iterator[Frame | TelloState]:
+    """Newest frames (stale ones are dropped by the driver) and each new state of a connected Tello."""
+    last_index = -1
+    last_state_ns = -1
+    while not stop.is_set():
+        frame = tello.frames.wait_frame(last_index, idle_s)
+        tello.check()  # a dead receiver thread surfaces here, not as silence
+        state = tello.state
+        if state is not None and state.stamp_ns != last_state_ns:
+            last_state_ns = state.stamp_ns
+            yield state
+        if frame is not None:
+            last_index = frame.index
+            yield Frame(frame.stamp_ns, frame.image)
+
+
+def replay_source(path: Path, realtime: bool, stop: threading.Event) -> Iterator[Frame | TelloState]:
+    """Frames and states of a flight log in log order; ``realtime`` paces them by their stamps."""
+    from slam.inputs import open_input
+
+    t_first: int | None = None
+    wall0 = time.monotonic_ns()
+    for item in open_input(path):
+        if stop.is_set():
+            return
+        if realtime:
+            t_first = item.stamp_ns if t_first is None else t_first
+            delay = (item.stamp_ns - t_first) - (time.monotonic_ns() - wall0)
+            if delay > 0:
+                time.sleep(delay / 1e9)
+        if item.state is not None:
+            yield item.state
+        if item.image is not None:
+            yield Frame(item.stamp_ns, item.image)
+
+
+def open_bus(listen: list[str], connect: list[str]) -> Any:
+    return open_session(BusConfig(listen=tuple(listen), connect=tuple(connect)))

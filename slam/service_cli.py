@@ -1,0 +1,148 @@
+"""``tellonav slam``: arguments, and the wiring of driver / log replay, pipeline, zenoh and flight log."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from slam.detect import DetectorConfig
+from slam.estimator import EstimatorConfig
+from slam.inputs import parse_marker_sizes
+from slam.pipeline import METHODS, SlamPipeline
+from slam.service import SlamPublisher, SlamService, live_source, open_bus, replay_source
+from tellonav.bus import DEFAULT_ENDPOINT
+from tellonav.camera import load_camera
+from tellonav.errors import ConfigError
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "slam",
+        help="live localisation service: pose and map over zenoh",
+        description="Localise the drone against ArUco markers with iSAM2 and publish over zenoh "
+        "(tellonav/<name>/pose, map, detections, state, health).",
+    )
+    src = p.add_argument_group("source (one of)")
+    src.add_argument("--drone", metavar="ADDR", help="the drone's IP: the simulator (127.0.0.1) or a real Tello "
+                     "(192.168.10.1)")
+    src.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
+    src.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
+    p.add_argument("--local-ip", default="0.0.0.0", help="local address for the drone's sockets")
+    p.add_argument("--cmd-port", type=int, default=8889, help="local port commands are sent from (default 8889)")
+    p.add_argument("--state-port", type=int, default=8890, help="local port the state arrives on")
+    p.add_argument("--video-port", type=int, default=11111, help="local port the video arrives on")
+    p.add_argument("--camera", default=str(REPO_CONFIG / "cameras" / "tello.yaml"), metavar="CAMERA.yaml")
+    p.add_argument("--dictionary", default="DICT_7X7_100")
+    p.add_argument("--marker-size", type=float, default=0.0957, metavar="M")
+    p.add_argument("--marker-sizes", default="", metavar="ID=M,...")
+    p.add_argument("--origin", type=int, default=1, metavar="ID")
+    p.add_argument("--origin-mount", choices=("floor", "wall"), default="floor")
+    p.add_argument("--method", choices=METHODS, default="isam2")
+    p.add_argument("--floor", action="store_true", help="every marker lies flat on the floor")
+    p.add_argument("--no-attitude", action="store_true", help="do not use the Tello's roll/pitch")
+    p.add_argument("--tof", action="store_true", help="use the ToF height above the floor")
+    p.add_argument("--map", metavar="MAP.yaml", help="localise against this saved map")
+    p.add_argument("--keep-mapping", action="store_true", help="with --map: add markers the map lacks")
+    p.add_argument("--name", default="tello1", help="drone name in the zenoh keys (default tello1)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--log", metavar="OUT.mcap", help="flight log to write (default logs/<time>-slam.mcap)")
+    p.add_argument("--no-log", action="store_true", help="write no flight log")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: run on)")
+    p.set_defaults(func=run)
+
+
+def _pipeline(args: argparse.Namespace) -> SlamPipeline:
+    camera = load_camera(args.camera)
+    if not args.marker_size > 0:
+        raise ConfigError(f"--marker-size must be > 0, got {args.marker_size}")
+    sizes = parse_marker_sizes(args.marker_sizes) if args.marker_sizes else {}
+    detector = DetectorConfig(dictionary=args.dictionary, marker_size_m=args.marker_size, sizes_m=sizes)
+    prior = None
+    if args.map:
+        from slam.mapfile import load_map
+
+        prior = load_map(args.map)
+    estimator = EstimatorConfig(
+        origin_id=args.origin, origin_mount=args.origin_mount, dictionary=args.dictionary, floor=args.floor,
+        use_attitude=not args.no_attitude, use_tof=args.tof, prior_map=prior,
+        keep_mapping=bool(args.keep_mapping or prior is None),
+    )
+    return SlamPipeline(camera, detector, estimator, args.method)
+
+
+def run(args: argparse.Namespace) -> int:
+    if bool(args.drone) == bool(args.replay):
+        raise ConfigError("give exactly one source: --drone ADDR or --replay LOG")
+    pipeline = _pipeline(args)
+    stop = threading.Event()
+    if args.duration > 0:
+        threading.Timer(args.duration, stop.set).start()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    listen = args.listen if args.listen is not None else [DEFAULT_ENDPOINT]
+    flight_log = None
+    if not args.no_log:
+        from tellonav.log.writer import FlightLogWriter
+
+        out = Path(args.log) if args.log else Path("logs") / (
+            dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ") + "-slam.mcap")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        flight_log = FlightLogWriter.open(out)
+        flight_log.write_metadata("slam", {k: str(v) for k, v in vars(args).items() if k != "func"})
+        print(f"tellonav slam: writing {out}", file=sys.stderr)
+    try:
+        with open_bus(listen, args.connect) as session:
+            publisher = SlamPublisher(session, args.name)
+            service = SlamService(pipeline, publisher, flight_log, latency_from_stamp=bool(args.drone))
+            try:
+                if args.replay:
+                    service.run(replay_source(Path(args.replay), args.realtime, stop), stop)
+                else:
+                    _run_live(args, service, flight_log, stop)
+            except KeyboardInterrupt:
+                pass
+            finally:
+                stop.set()
+                service.publish_health(_now(), "stopped")
+                publisher.close()
+                _print_summary(service)
+    finally:
+        if flight_log is not None:
+            flight_log.close()
+    return 0
+
+
+def _run_live(args: argparse.Namespace, service: SlamService, flight_log: Any, stop: threading.Event) -> None:
+    from tellonav.tello.link import Tello, TelloConfig
+
+    config = TelloConfig(drone_ip=args.drone, local_ip=args.local_ip, local_cmd_port=args.cmd_port,
+                         state_port=args.state_port, video_port=args.video_port)
+    with Tello(config, observer=flight_log) as tello:
+        tello.connect()
+        tello.streamon()
+        service.run(live_source(tello, stop), stop)
+
+
+def _now() -> int:
+    import time
+
+    return time.monotonic_ns()
+
+
+def _print_summary(service: SlamService) -> None:
+    st = service.stats
+    m = service.last_map
+    print(
+        f"tellonav slam: {st.frames} frames, {st.localised} localised, latency median "
+        f"{st.percentile(50):.1f} ms p99 {st.percentile(99):.1f} ms; map: "
+        f"{len(m.markers) if m else 0} markers",
+        file=sys.stderr,
+    )
