@@ -1,0 +1,54 @@
+"""``tellonav status``: connect to a Tello (or the simulator), print battery, state and SDK, exit."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from tellonav.tello.link import Tello, TelloConfig
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "status",
+        help="connect to a Tello and print its battery, state and SDK version",
+        description="Connect to a Tello (real or simulated), print battery, state and SDK, and exit.",
+    )
+    d = TelloConfig()
+    p.add_argument("--drone", default=d.drone_ip, help=f"drone IP (default {d.drone_ip}, the real Tello)")
+    p.add_argument("--cmd-port", type=int, default=d.drone_cmd_port, help="drone command port")
+    p.add_argument("--local-ip", default=d.local_ip, help="local address to bind")
+    p.add_argument("--local-cmd-port", type=int, default=d.local_cmd_port, help="local command port (0: any)")
+    p.add_argument("--state-port", type=int, default=d.state_port, help="local port receiving state")
+    p.add_argument("--video-port", type=int, default=d.video_port, help="local port receiving video")
+    p.add_argument("--timeout", type=float, default=d.query_timeout_s, help="per-attempt reply timeout, s")
+    p.set_defaults(func=run_status)
+
+
+def run_status(args: argparse.Namespace) -> int:
+    cfg = TelloConfig(
+        drone_ip=args.drone,
+        drone_cmd_port=args.cmd_port,
+        local_ip=args.local_ip,
+        local_cmd_port=args.local_cmd_port,
+        state_port=args.state_port,
+        video_port=args.video_port,
+        query_timeout_s=args.timeout,
+        connect_state_timeout_s=max(args.timeout, 1.0),
+    )
+    with Tello(cfg) as tello:
+        s = tello.connect()
+        battery = tello.query_battery()
+        sdk = tello.query_sdk()
+        print(f"drone        {cfg.drone_ip}:{cfg.drone_cmd_port}")
+        print(f"sdk          {sdk} (state packets: SDK {s.sdk})")
+        print(f"battery      {battery * 100:.0f} %")
+        print(f"height       {s.height_m:.2f} m   tof {s.tof_m:.2f} m   baro {s.baro_m:.2f} m")
+        print(
+            f"attitude     roll {math.degrees(s.roll_rad):.1f}  pitch {math.degrees(s.pitch_rad):.1f}"
+            f"  yaw {math.degrees(s.yaw_rad):.1f} deg (forward-left-up)"
+        )
+        print("velocity     {:.2f} {:.2f} {:.2f} m/s".format(*s.velocity_mps))
+        print(f"temperature  {s.temp_low_c:.0f}..{s.temp_high_c:.0f} C   flight time {s.flight_time_s:.0f} s")
+        tello.check()
+    return 0
