@@ -12,7 +12,8 @@ Behaviour (as a real Tello, SDK 1.3 or 2.0):
   ``unknown command: X`` otherwise (also ``sdk?`` and 2.0-only commands under SDK 1.3).
 - ``land`` and ``emergency`` interrupt a running move (its reply becomes ``error``); ``emergency``
   stops the motors at once and the body drops; ``stop`` (2.0) brakes to a hover.
-- Auto-land after ``auto_land_s`` (15 s) in the air without any command (``rc`` counts), and when
+- Auto-land after ``auto_land_s`` (15 s) in the air without any command (``rc`` counts; the timer
+  restarts when an action such as ``takeoff`` finishes), and when
   the battery reaches ``low_battery_pct``; take-off is refused below it.
 - The battery drains ~100 % per ``flight_minutes`` with the motors on, slowly when idle.
 
@@ -179,6 +180,7 @@ class SimTello:
             if self._action_cmd is not None and self.physics.action_done:
                 self._queue(self._action_cmd, "ok", max(self._action_due_ns, 0), delay=False)
                 self._action_cmd = None
+                self._last_cmd_ns = self._now_ns  # the 15 s auto-land timer runs from the end of an action
             mode = self.physics.mode
             if mode in (FlightMode.FLYING, FlightMode.MOVING, FlightMode.TAKING_OFF):
                 if mode != FlightMode.TAKING_OFF and self._now_ns - self._last_cmd_ns > c.auto_land_s * 1e9:

@@ -333,6 +333,8 @@ class FlightPhysics:
         target_air = 1.0 if self._mode in (FlightMode.FLYING, FlightMode.MOVING) or (
             self._mode in (FlightMode.TAKING_OFF, FlightMode.LANDING) and self._pos[2] > floor + 0.05) else 0.0
         self._air += (target_air - self._air) * (1.0 - math.exp(-dt / 0.5))
+        if self._mode == FlightMode.LANDED:
+            self._air = 0.0  # resting on the floor: no wobble at all
 
     def _fly_rc(self, dt: float) -> None:
         p = self.params
