@@ -6,7 +6,8 @@ estimator frame by frame with the latest Tello state, and finishes with the chos
 * ``isam2``: the incremental solution as it stood after each frame (what a live run would have seen);
 * ``batch`` (default): Levenberg-Marquardt over the full graph — every localised frame a node —
   started from the incremental solution (``MarkerSlam.batch_optimize``);
-* ``chain``: ``slam.chain.ChainSlam`` (same interface), batch-optimised if it offers that.
+* ``chain``: ``slam.chain.ChainSlam``, the thesis's marker-to-marker chain (same interface; its origin is
+  the first marker it sees, and it has no batch step).
 
 Frames: the map is in ``world`` (the origin marker's, see ``slam.estimator``); the trajectory holds
 ``world_T_cam`` (and ``world_T_body``) per localised frame. No I/O here: :func:`write_tum` formats text,
@@ -140,10 +141,11 @@ def make_estimator(camera: CameraModel, config: BuildConfig):
     """The estimator for ``config.method``: ``MarkerSlam`` (isam2, batch) or ``ChainSlam`` (chain)."""
     if config.method == "chain":
         try:
-            from slam.chain import ChainSlam
+            from slam.chain import ChainConfig, ChainSlam
         except ImportError as e:
             raise ConfigError(f"method 'chain' is not available: {e}") from e
-        return ChainSlam(camera, config.estimator_config())
+        # the thesis chain takes the first marker it sees as the origin (--origin does not apply)
+        return ChainSlam(camera, ChainConfig(origin_mount=config.origin_mount, dictionary=config.dictionary))
     from slam.estimator import MarkerSlam
 
     return MarkerSlam(camera, config.estimator_config())
