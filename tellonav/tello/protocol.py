@@ -303,9 +303,7 @@ def format_go(x_m: float, y_m: float, z_m: float, speed_mps: float) -> str:
     return f"go {x} {y} {z} {_speed_cmps(speed_mps, SPEED_CMPS_MIN, SPEED_CMPS_MAX)}"
 
 
-def format_curve(
-    p1_m: tuple[float, float, float], p2_m: tuple[float, float, float], speed_mps: float
-) -> str:
+def format_curve(p1_m: tuple[float, float, float], p2_m: tuple[float, float, float], speed_mps: float) -> str:
     """Fly an arc through ``p1_m`` to ``p2_m`` (``go`` axes) at 0.10..0.60 m/s. The SDK's arc-radius
     limit (0.5..10 m) is checked by the drone, which answers ``error`` when it is violated."""
     a = _xyz_cm("curve p1", p1_m)
