@@ -44,7 +44,7 @@ from slam import factors as fx
 from slam.types import FrameDetections, MapEstimate, MarkerDetection, MarkerEstimate, PoseEstimate
 from tellonav.camera import CameraModel
 from tellonav.errors import ConfigError, EstimatorError
-from tellonav.geometry import Transform, adjoint, rot_x
+from tellonav.geometry import Transform, adjoint, rot_x, so3_exp
 from tellonav.markers import marker_corners
 from tellonav.messages import TelloState
 
@@ -127,12 +127,9 @@ class _Pending:
     count: int = 0
 
 
-def pnp_covariance(
-    camera: CameraModel, cam_T_world: Transform, world_points: np.ndarray, sigma_px: float
-) -> np.ndarray:
-    """6x6 covariance of ``world_T_cam`` (right perturbation, camera frame) from reprojection Jacobians."""
-    p_c = cam_T_world.apply(world_points)
-    _, jac = cv2.projectPoints(p_c.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
+def _projection_jacobian(camera: CameraModel, p_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N, 2) of camera-frame points and d pixels / d xi (2N, 6) for ``world_T_cam * Exp(xi)``."""
+    px, jac = cv2.projectPoints(p_c.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
     jp = np.asarray(jac)[:, 3:6]  # d pixel / d point (camera frame), stacked (2N, 3)
     n = p_c.shape[0]
     skew = np.zeros((n, 3, 3))
@@ -140,7 +137,14 @@ def pnp_covariance(
     skew -= np.transpose(skew, (0, 2, 1))
     jp3 = jp.reshape(n, 2, 3)
     # world_T_cam Exp(xi): p_c' = Exp(-xi) p_c ≈ p_c + [p_c]x w - v
-    J = np.concatenate([jp3 @ skew, -jp3], axis=2).reshape(2 * n, 6)
+    return np.concatenate([jp3 @ skew, -jp3], axis=2).reshape(2 * n, 6), px.reshape(-1, 2)
+
+
+def pnp_covariance(
+    camera: CameraModel, cam_T_world: Transform, world_points: np.ndarray, sigma_px: float
+) -> np.ndarray:
+    """6x6 covariance of ``world_T_cam`` (right perturbation, camera frame) from reprojection Jacobians."""
+    J, _ = _projection_jacobian(camera, cam_T_world.apply(world_points))
     info = J.T @ J / sigma_px**2
     return np.linalg.inv(info + 1e-12 * np.eye(6))
 
@@ -207,6 +211,11 @@ class MarkerSlam:
         return self.prior_map is not None or self._anchor_id is not None
 
     @property
+    def anchor_id(self) -> int | None:
+        """The marker whose frame (with the mount) anchors the graph; None with a prior map or before."""
+        return self._anchor_id
+
+    @property
     def keyframe_count(self) -> int:
         return len(self._keyframes)
 
@@ -245,7 +254,7 @@ class MarkerSlam:
         isam_ms = 0.0
         if keyframe:
             internal_T_cam, cov_cam = self._add_keyframe(internal_T_cam, loc.used, new, state)
-        used = tuple(d.marker_id for d in loc.used) + tuple(d.marker_id for d, _ in new)
+        used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
         self._last = (frame.stamp_ns, internal_T_cam)
@@ -327,22 +336,9 @@ class MarkerSlam:
         for attempt in range(3):
             if attempt:
                 wp, ip = self._world_corners(used)
-            cam_T_int = internal_T_cam.inverse()
-            ok, rvec, tvec = cv2.solvePnP(
-                wp,
-                ip,
-                self.camera.K,
-                self.camera.D,
-                cam_T_int.rvec().copy(),
-                cam_T_int.t.copy(),
-                useExtrinsicGuess=True,
-                flags=cv2.SOLVEPNP_ITERATIVE,
-            )
-            if ok:
-                cam_T_int = Transform.from_rvec_tvec(rvec, tvec)
-            px = reprojection_px(self.camera, cam_T_int, wp)
+            internal_T_cam, cov = self._refine(internal_T_cam, wp, ip, up_cam)
+            px = reprojection_px(self.camera, internal_T_cam.inverse(), wp)
             per = np.sqrt(np.mean(np.sum((px - ip) ** 2, axis=1).reshape(-1, 4), axis=1))
-            internal_T_cam = cam_T_int.inverse()
             bad = per > self.config.max_reprojection_px
             if not bad.any() or bad.all():
                 break
@@ -350,8 +346,44 @@ class MarkerSlam:
         if bad.all():
             return None
         rms = float(np.sqrt(np.mean(per**2)))
-        cov = pnp_covariance(self.camera, cam_T_int, wp, self.config.corner_sigma_px)
         return _Localised(internal_T_cam, used, rms, cov)
+
+    def _refine(
+        self, internal_T_cam: Transform, wp: np.ndarray, ip: np.ndarray, up_cam: np.ndarray | None, iterations: int = 5
+    ) -> tuple[Transform, np.ndarray]:
+        """Motion-only Gauss-Newton (Huber-weighted corners + optional gravity): pose and 6x6 covariance."""
+        cfg = self.config
+        sigma = cfg.corner_sigma_px
+        T = internal_T_cam
+        H = np.eye(6)
+        for _ in range(iterations):
+            cTw = T.inverse()
+            p_c = cTw.apply(wp)
+            if np.any(p_c[:, 2] <= 1e-6):
+                break
+            J, px = _projection_jacobian(self.camera, p_c)
+            r = (px - ip).reshape(-1)
+            w = np.ones_like(r)
+            if cfg.huber_k > 0:
+                e = np.linalg.norm((px - ip), axis=1) / sigma
+                wc = np.where(e <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(e, 1e-12))
+                w = np.repeat(wc, 2)
+            Jw = J * (w / sigma**2)[:, None]
+            H = J.T @ Jw
+            g = Jw.T @ r
+            if up_cam is not None and cfg.use_attitude:
+                u = T.R.T @ _EZ
+                Jg = np.zeros((3, 6))
+                Jg[:, :3] = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+                rg = u - up_cam
+                ig = 1.0 / cfg.attitude_sigma_rad**2
+                H = H + ig * Jg.T @ Jg
+                g = g + ig * Jg.T @ rg
+            dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+            T = Transform(T.R @ so3_exp(dx[:3]), T.t + T.R @ dx[3:])
+            if np.linalg.norm(dx) < 1e-7:
+                break
+        return T, np.linalg.inv(H + 1e-12 * np.eye(6))
 
     def _new_markers(
         self, dets: list[MarkerDetection], internal_T_cam: Transform, used: set[int]

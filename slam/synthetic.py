@@ -73,3 +73,33 @@ def visible_corners(
             px = px + rng.normal(0.0, noise_px, px.shape)
         out[m.marker_id] = px
     return out
+
+
+def look_at(position_m: np.ndarray, target_m: np.ndarray) -> Transform:
+    """``world_T_cam`` of an optical camera at ``position_m`` looking at ``target_m`` (image top = world up)."""
+    p = np.asarray(position_m, dtype=np.float64)
+    z = np.asarray(target_m, dtype=np.float64) - p
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return Transform(np.column_stack([x, y, z]), p)
+
+
+def look_at_path(
+    targets_m: np.ndarray, offset_m: np.ndarray | list[float], step_m: float, height_m: float | None = None
+) -> list[Transform]:
+    """Cameras sweeping along the polyline ``targets_m`` (N, 3), each at ``target + offset`` looking at
+    its target; ``height_m`` (if given) overrides the camera's z. Offsets are in world axes."""
+    pts = np.asarray(targets_m, dtype=np.float64)
+    off = np.asarray(offset_m, dtype=np.float64)
+    out = []
+    for a, b in itertools.pairwise(pts):
+        n = max(1, int(np.linalg.norm(b - a) / step_m))
+        for k in range(n):
+            t = a + (b - a) * k / n
+            p = t + off
+            if height_m is not None:
+                p = np.array([p[0], p[1], height_m])
+            out.append(look_at(p, t))
+    return out
