@@ -1,0 +1,192 @@
+"""The map build core: rendered image folders and synthetic CSVs through detection + estimation, the
+summary's counts, TUM formatting, the progress bar and the errors (no marker, wrong image size)."""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_slam_inputs import CAMERA, DICT, LAYOUT, MARKER_SIZE_M, expected_corners, render, view, write_frames
+
+from slam.build import BuildConfig, build_map, format_stamp_s, tum_text
+from slam.cli import ProgressBar
+from slam.detect import DetectorConfig
+from slam.inputs import open_input
+from slam.types import PoseEstimate
+from tellonav.errors import ConfigError, EstimatorError, InputError
+from tellonav.geometry import Transform
+
+N_VIEWS = 14  # the chain baseline needs 12 views of a marker pair before it links them
+CONFIG = BuildConfig(dictionary=DICT, marker_size_m=MARKER_SIZE_M, origin_id=1)
+
+
+@pytest.fixture(scope="module")
+def frames_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("views")
+    write_frames(d, N_VIEWS)
+    return d
+
+
+@pytest.mark.parametrize("method", ["batch", "isam2"])
+def test_rendered_folder_builds_the_true_map_and_trajectory(frames_dir: Path, method: str) -> None:
+    cfg = BuildConfig(dictionary=DICT, marker_size_m=MARKER_SIZE_M, origin_id=1, method=method, fps=10.0)
+    done: list[int] = []
+    result = build_map(open_input(frames_dir, fps=cfg.fps), CAMERA, cfg, progress=done.append)
+    assert done == list(range(1, N_VIEWS + 1))
+    m = result.map
+    assert m.ids == (1, 2, 3, 4) and m.anchored_at_origin and m.dictionary == DICT
+    for mid, (x, y) in LAYOUT.items():
+        est = m.marker(mid).world_T_marker
+        # ArUco's corner bias (ECOSYSTEM-NOTES) shrinks 66 px markers by ~1 %: about 6 mm at 0.9 m
+        assert np.linalg.norm(est.t - [x, y, 0.0]) < 0.01, (mid, est)
+        assert est.angle_to(Transform.identity()) < math.radians(2.5)
+        assert m.marker(mid).size_m == MARKER_SIZE_M
+    assert len(result.trajectory) == N_VIEWS
+    for k, pose in enumerate(result.trajectory):
+        assert pose.stamp_ns == k * 100_000_000
+        # a narrow view of a small patch couples tilt and sideways shift (1 deg ~ 1.6 cm at 0.9 m)
+        assert pose.world_T_cam.distance_to(view(k)) < (0.02 if method == "batch" else 0.03)
+        assert pose.world_T_cam.angle_to(view(k)) < math.radians(1.5)
+    s = result.summary
+    assert s.method == method and s.frames_total == N_VIEWS and s.frames_used == N_VIEWS
+    assert s.frames_no_marker == 0 and s.rejected_near_border == {}
+    assert s.detections[1] == s.detections[2] == N_VIEWS  # 3 and 4 leave the view in the last frames
+    assert min(s.detections[3], s.detections[4]) >= N_VIEWS // 2
+    assert 0.0 < s.reprojection_rms_px < 1.0
+    assert set(s.marker_position_sigma_m) == {1, 2, 3, 4}
+    # a frame counts as an observation once the estimator used the marker in it (new ones wait for a clear view)
+    assert result.observations[1] == N_VIEWS
+    assert all(N_VIEWS // 2 <= result.observations[i] <= s.detections[i] for i in (2, 3, 4))
+    assert result.neighbours[1] == frozenset({2, 3, 4})
+
+
+def test_chain_method_runs(frames_dir: Path) -> None:
+    cfg = BuildConfig(dictionary=DICT, marker_size_m=MARKER_SIZE_M, method="chain")
+    result = build_map(open_input(frames_dir), CAMERA, cfg)
+    assert {1, 2} <= set(result.map.ids)  # it links a pair only after 12 joint views
+    # the chain's origin is the first marker it sees; relative geometry still holds
+    a, b = result.map.marker(1).world_T_marker, result.map.marker(2).world_T_marker
+    assert abs(a.distance_to(b) - 0.25) < 0.01
+
+
+def test_summary_counts_border_rejections_and_frames_without_markers(tmp_path: Path) -> None:
+    # synthetic CSV: exact corners of the rendered scene; marker 4 pushed against the image border in frame 2
+    rows = ["stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3"]
+    for k in range(6):
+        _, H = render(view(k))
+        for mid in (1, 2, 3, 4):
+            c = expected_corners(H, mid)
+            if k == 2 and mid == 4:
+                c = c - c.min(axis=0) + 2.0  # within 2 % of the top-left corner
+            rows.append(f"{k / 10:.1f},{mid}," + ",".join(f"{v:.5f}" for v in c.reshape(-1)))
+    p = tmp_path / "det.csv"
+    p.write_text("\n".join(rows) + "\n")
+    det_cfg = DetectorConfig(dictionary=DICT, marker_size_m=MARKER_SIZE_M)
+    result = build_map(open_input(p, camera=CAMERA, detector_config=det_cfg), CAMERA, CONFIG)
+    s = result.summary
+    assert s.frames_total == 6 and s.frames_used == 6
+    assert s.rejected_near_border == {4: 1}
+    assert s.detections == {1: 6, 2: 6, 3: 6, 4: 5}
+    assert s.reprojection_rms_px < 0.05  # exact corners: only the solver's tolerance is left
+    text = "\n".join(s.lines())
+    assert "rejected by the border rule (id: detections): 4: 1" in text
+    assert "frames: 6 total, 6 used, 0 with no marker" in text
+    assert "marker 4: 5 detections, position sigma" in text
+
+
+def test_per_id_marker_sizes_are_used(tmp_path: Path) -> None:
+    rows = ["stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3"]
+    for k in range(4):
+        _, H = render(view(k))
+        for mid in (1, 2):
+            rows.append(f"{k},{mid}," + ",".join(f"{v:.5f}" for v in expected_corners(H, mid).reshape(-1)))
+    p = tmp_path / "det.csv"
+    p.write_text("\n".join(rows) + "\n")
+    # marker 2 declared twice as large: it must come out twice as far from the camera, with that size
+    cfg = BuildConfig(dictionary=DICT, marker_size_m=MARKER_SIZE_M, marker_sizes_m={2: 2 * MARKER_SIZE_M})
+    result = build_map(open_input(p, camera=CAMERA, detector_config=cfg.detector_config()), CAMERA, cfg)
+    assert result.map.marker(2).size_m == 2 * MARKER_SIZE_M
+    assert result.map.marker(1).size_m == MARKER_SIZE_M
+    assert result.summary.detections_unused.get(2, 0) + result.summary.detections.get(2, 0) >= 4
+
+
+def test_no_marker_at_all_is_an_error(tmp_path: Path) -> None:
+    import cv2
+
+    d = tmp_path / "blank"
+    d.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(d / f"{i}.png"), np.full((480, 640, 3), 180, np.uint8))
+    with pytest.raises(EstimatorError, match=r"no DICT_4X4_50 marker found in 3 frames"):
+        build_map(open_input(d), CAMERA, CONFIG)
+
+
+def test_wrong_dictionary_finds_nothing(frames_dir: Path) -> None:
+    cfg = BuildConfig(dictionary="DICT_7X7_100", marker_size_m=MARKER_SIZE_M)
+    with pytest.raises(EstimatorError, match=f"no DICT_7X7_100 marker found in {N_VIEWS} frames"):
+        build_map(open_input(frames_dir), CAMERA, cfg)
+
+
+def test_image_size_must_match_the_calibration(frames_dir: Path) -> None:
+    wrong = CAMERA.with_size(960, 720)
+    with pytest.raises(InputError, match=r"images are 640x480 but the camera 'pinhole640' is calibrated for 960x720"):
+        build_map(open_input(frames_dir), wrong, CONFIG)
+    # a camera file without a size takes the images'
+    result = build_map(open_input(frames_dir), CAMERA.with_size(0, 0), CONFIG)
+    assert len(result.trajectory) == N_VIEWS
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"marker_size_m": 0.0}, "marker size must be > 0 m"),
+        ({"marker_size_m": -0.1}, "marker size must be > 0 m"),
+        ({"marker_sizes_m": {3: 0.0}}, "marker size of id 3 must be > 0 m"),
+        ({"dictionary": "DICT_8X8_5"}, "unknown dictionary 'DICT_8X8_5'"),
+        ({"method": "ekf"}, "method must be one of isam2, batch, chain"),
+        ({"origin_mount": "ceiling"}, "origin mount must be one of floor, wall"),
+        ({"fps": 0.0}, "fps must be > 0"),
+    ],
+)
+def test_config_validation(kwargs: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        BuildConfig(**kwargs)
+
+
+def test_tum_lines_are_world_T_cam_with_exact_stamps() -> None:
+    T = Transform.from_rpy(0.1, -0.2, 0.3, [1.0, -2.0, 0.5])
+    body = Transform.identity()
+    poses = [
+        PoseEstimate(1560889276319019794, body, T, np.eye(6), np.eye(6), (1,)),
+        PoseEstimate(5, body, Transform.identity(), np.eye(6), np.eye(6), (1,)),
+    ]
+    lines = tum_text(poses).splitlines()
+    assert lines[0] == "0.000000005 0.000000000 0.000000000 0.000000000 0.000000000 0.000000000 0.000000000 1.000000000"
+    f = lines[1].split()
+    assert f[0] == "1560889276.319019794"
+    assert [float(v) for v in f[1:4]] == [1.0, -2.0, 0.5]
+    assert np.allclose([float(v) for v in f[4:]], T.quat_xyzw(), atol=1e-9)
+    assert format_stamp_s(-1_500_000_000) == "-1.500000000"
+    assert tum_text([]) == ""
+
+
+def test_progress_bar_on_a_terminal_and_in_a_log() -> None:
+    now = [0.0]
+    out = io.StringIO()
+    bar = ProgressBar(4, out, tty=True, clock=lambda: now[0])
+    for i in range(1, 5):
+        now[0] += 0.5
+        bar(i)
+    bar.finish()
+    text = out.getvalue()
+    assert text.count("\r") == 4 and text.endswith("\n")
+    assert "[##############################] 4/4" in text and "2 fps" in text
+    out = io.StringIO()
+    bar = ProgressBar(1000, out, tty=False, clock=lambda: 0.0)
+    for i in range(1, 1001):
+        bar(i)
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "map build: 100/1000 frames" and len(lines) == 10 and "\r" not in out.getvalue()
