@@ -147,6 +147,8 @@ class CommandChannel:
         timeout = self.default_timeout_s(command) if timeout_s is None else timeout_s
         attempts = 1 + ((self.retries if retries is None else retries) if is_repeat_safe(command) else 0)
         with self._lock:
+            if self._closed:
+                raise ChannelClosed(f"command channel closed; cannot send {command!r}")
             seq = next(self._seq)
             self._count("commands")
             for attempt in range(1, attempts + 1):
@@ -204,6 +206,10 @@ class CommandChannel:
             return None
         except ConnectionRefusedError:  # an ICMP error for an earlier datagram: not a reply
             return None
+        except OSError as e:
+            if self._closed:
+                raise ChannelClosed("command channel closed while receiving") from e
+            raise
 
     def _from_drone(self, addr: tuple[str, int]) -> bool:
         if addr[0] == self._drone[0]:
