@@ -92,7 +92,7 @@ def test_floor_course_maps_every_marker_and_tracks_the_camera(thesis_frames):
 
 
 def test_floor_prior_puts_markers_on_the_floor(thesis_frames):
-    course, frames = thesis_frames
+    _, frames = thesis_frames
     slam = MarkerSlam(CAM, EstimatorConfig(floor=True))
     run(slam, frames)
     for me in slam.current_map().markers:
@@ -272,7 +272,7 @@ def test_pnp_covariance_matches_monte_carlo_spread():
     samples = []
     for _ in range(400):
         noisy = px + rng.normal(0, sigma, px.shape)
-        ok, rvec, tvec = cv2.solvePnP(wp, noisy, CAM.K, CAM.D, cTw.rvec().copy(), cTw.t.copy(), useExtrinsicGuess=True)
+        _, rvec, tvec = cv2.solvePnP(wp, noisy, CAM.K, CAM.D, cTw.rvec().copy(), cTw.t.copy(), useExtrinsicGuess=True)
         est = Transform.from_rvec_tvec(rvec, tvec).inverse()
         d = wTc.inverse() * est  # right perturbation of world_T_cam
         samples.append(np.hstack([d.rvec(), d.t]))
