@@ -124,9 +124,9 @@ def annexb_nal_types(data: bytes) -> list[int]:
 
 
 def is_keyframe(data: bytes) -> bool:
-    """An access unit is a keyframe when it carries an IDR slice (5) or a sequence parameter set (7):
-    the Tello and our encoder both put SPS/PPS in front of every keyframe."""
-    return any(t in (5, 7) for t in annexb_nal_types(data))
+    """An access unit is a keyframe when it carries an IDR slice (NAL type 5): the rule the driver's
+    video reassembly and the simulator's encoder use for ``AccessUnit.keyframe``."""
+    return 5 in annexb_nal_types(data)
 
 
 # ----------------------------------------------------------------------------------- decoding

@@ -1,0 +1,367 @@
+"""``tellonav log info|recover``, ``tellonav record`` (beside a live flight) and ``tellonav sim record``
+(a scripted simulated flight rendered straight into a log, no sockets, faster than real time)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import shlex
+import signal
+import sys
+import threading
+import time
+import types
+from pathlib import Path
+
+from tellonav.errors import LogError
+from tellonav.log.reader import LogSummary, is_keyframe, open_log, recover
+
+DEFAULT_LOG_DIR = Path("logs")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    log = subparsers.add_parser(
+        "log",
+        help="inspect and repair flight logs (MCAP)",
+        description="Inspect (`info`) and repair (`recover`) MCAP flight logs.",
+    )
+    log_sub = log.add_subparsers(dest="log_command", metavar="SUBCOMMAND")
+    log.set_defaults(func=lambda args: _usage(log))
+
+    info = log_sub.add_parser(
+        "info",
+        help="channels, message counts, duration, and whether the log was closed cleanly",
+        description="Print a flight log's channels, message counts and time span, and whether its writer "
+        "closed it cleanly (a log left by a killed recorder is read up to its last complete chunk).",
+    )
+    info.add_argument("log", help="the .mcap file")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=run_info)
+
+    rec = log_sub.add_parser(
+        "recover",
+        help="rewrite a log whose writer was killed into a valid, closed one",
+        description="Copy every message of the complete chunks of LOG (and its metadata and attachments) "
+        "into a new, cleanly closed MCAP file.",
+    )
+    rec.add_argument("log", help="the damaged .mcap file")
+    rec.add_argument("--out", required=True, help="where to write the recovered log (must differ from LOG)")
+    rec.set_defaults(func=run_recover)
+
+    record = subparsers.add_parser(
+        "record",
+        help="record a live Tello's commands, state and video into a flight log (no flying)",
+        description="Connect to a Tello (or the simulator), turn its video on and record everything the "
+        "link carries until Ctrl-C or --duration. It sends only `command` and `streamon`: fly with "
+        "something else.",
+    )
+    _add_record_arguments(record)
+    record.set_defaults(func=run_record)
+
+    _register_sim_record()
+
+
+def _usage(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+# --------------------------------------------------------------------------------------- log info
+
+
+def format_summary(s: LogSummary) -> str:
+    """The text ``tellonav log info`` prints."""
+    lines = [f"file            {s.path} ({s.file_size_bytes / 1e6:.2f} MB, {s.library or 'unknown writer'})"]
+    if s.closed_cleanly:
+        lines.append("closed cleanly  yes")
+    else:
+        lines.append(
+            f"closed cleanly  NO: the writer did not finish; {s.recovered_messages} messages read from "
+            f"{s.chunk_count} complete chunks (`tellonav log recover` rewrites them into a clean file)"
+        )
+    if s.start_ns is None:
+        lines.append("messages        0")
+    else:
+        lines.append(
+            f"messages        {s.message_count} from {s.start_ns / 1e9:.3f} s to {s.end_ns / 1e9:.3f} s "  # type: ignore[operator]
+            f"(duration {s.duration_s:.3f} s)"
+        )
+    lines.append("channels")
+    width = max([len(c.topic) for c in s.channels] + [5])
+    for c in s.channels:
+        rate = f"{c.message_count / s.duration_s:7.1f} Hz" if s.duration_s > 0 else "       -  "
+        lines.append(f"  {c.topic:<{width}}  {c.message_count:>8}  {rate}  {c.message_encoding}/{c.schema_name or '-'}")
+    if s.metadata_names:
+        lines.append("metadata        " + ", ".join(s.metadata_names))
+    if s.attachment_names:
+        lines.append("attachments     " + ", ".join(s.attachment_names))
+    return "\n".join(lines)
+
+
+def summary_json(s: LogSummary) -> dict[str, object]:
+    return {
+        "path": s.path,
+        "library": s.library,
+        "closed_cleanly": s.closed_cleanly,
+        "recovered_messages": s.recovered_messages,
+        "message_count": s.message_count,
+        "start_ns": s.start_ns,
+        "end_ns": s.end_ns,
+        "duration_s": s.duration_s,
+        "chunk_count": s.chunk_count,
+        "file_size_bytes": s.file_size_bytes,
+        "channels": [
+            {
+                "topic": c.topic,
+                "message_count": c.message_count,
+                "message_encoding": c.message_encoding,
+                "schema_name": c.schema_name,
+                "schema_encoding": c.schema_encoding,
+            }
+            for c in s.channels
+        ],
+        "metadata": list(s.metadata_names),
+        "attachments": list(s.attachment_names),
+    }
+
+
+def run_info(args: argparse.Namespace) -> int:
+    with open_log(args.log) as reader:
+        s = reader.summary()
+        meta = reader.metadata()
+    if args.json:
+        out = summary_json(s)
+        out["metadata"] = meta
+        print(json.dumps(out, indent=2))
+    else:
+        print(format_summary(s))
+        for name, data in meta.items():
+            for key, value in data.items():
+                print(f"  {name}.{key}: {value}")
+    return 0
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    s = recover(args.log, args.out)
+    print(f"tellonav log recover: wrote {s.message_count} messages ({s.duration_s:.3f} s) to {args.out}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------- record
+
+
+def default_log_path(now_utc: dt.datetime | None = None) -> Path:
+    """``logs/<UTC date-time>.mcap``, e.g. ``logs/2026-12-13T11-45-22Z.mcap``."""
+    now_utc = now_utc or dt.datetime.now(dt.UTC)
+    return DEFAULT_LOG_DIR / f"{now_utc.strftime('%Y-%m-%dT%H-%M-%SZ')}.mcap"
+
+
+def _add_record_arguments(p: argparse.ArgumentParser) -> None:
+    from tellonav.tello.link import TelloConfig
+
+    d = TelloConfig()
+    p.add_argument("--drone", default=d.drone_ip, help=f"drone IP (default {d.drone_ip}, the real Tello)")
+    p.add_argument("--cmd-port", type=int, default=d.drone_cmd_port, help="drone command port")
+    p.add_argument("--local-ip", default=d.local_ip, help="local address to bind")
+    p.add_argument("--local-cmd-port", type=int, default=d.local_cmd_port, help="local command port (0: any)")
+    p.add_argument("--state-port", type=int, default=d.state_port, help="local port receiving state")
+    p.add_argument("--video-port", type=int, default=d.video_port, help="local port receiving video")
+    p.add_argument("--out", help="log file (default logs/<UTC date-time>.mcap)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--no-video", action="store_true", help="do not send streamon")
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM so the recorder closes the log properly instead of dying mid-chunk."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> _StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: types.FrameType | None) -> None:
+        self.event.set()
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+
+
+def run_record(args: argparse.Namespace) -> int:
+    from tellonav.log.writer import FlightLogWriter
+    from tellonav.tello.link import Tello, TelloConfig
+
+    if args.duration is not None and not args.duration > 0:
+        raise LogError(f"--duration must be > 0, got {args.duration}")
+    cfg = TelloConfig(
+        drone_ip=args.drone,
+        drone_cmd_port=args.cmd_port,
+        local_ip=args.local_ip,
+        local_cmd_port=args.local_cmd_port,
+        state_port=args.state_port,
+        video_port=args.video_port,
+    )
+    out = Path(args.out) if args.out else default_log_path()
+    started = time.monotonic()
+    with _StopFlag() as stop, FlightLogWriter.open(out) as writer:
+        writer.write_run_info(command_line=shlex.join(sys.argv), drone=f"{cfg.drone_ip}:{cfg.drone_cmd_port}")
+        with Tello(cfg, observer=writer) as tello:
+            state = tello.connect()
+            if not args.no_video:
+                tello.streamon()
+            print(
+                f"tellonav record: recording {cfg.drone_ip} (SDK {state.sdk} state, battery "
+                f"{state.battery_frac * 100:.0f} %) to {out}; Ctrl-C stops",
+                flush=True,
+            )
+            deadline = None if args.duration is None else started + args.duration
+            while not stop.event.is_set():
+                remaining = 1.0 if deadline is None else min(1.0, deadline - time.monotonic())
+                if remaining <= 0:
+                    break
+                stop.event.wait(remaining)
+                tello.check()
+                writer.flush()  # a quiet link must not keep its last second in memory
+        # The Tello (and its threads calling the writer) is closed before the log is.
+    with open_log(out) as reader:
+        s = reader.summary()
+    print(f"tellonav record: {s.message_count} messages, {s.duration_s:.1f} s, closed {out}", flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------------------- sim record
+
+
+def _register_sim_record() -> None:
+    try:
+        from tellonav.sim.cli import add_sim_subcommand
+    except ImportError:  # the simulator is not installed: no `sim record`
+        return
+    add_sim_subcommand(
+        "record",
+        configure_sim_record,
+        help="fly a scripted path in the simulator straight into a flight log (no sockets)",
+        description="Fly WAYPOINTS over COURSE with the simulated Tello's physics and protocol, render and "
+        "encode every 30 fps frame, and write video, state (simulator-formatted, driver-parsed), commands "
+        "and ground truth with simulated stamps. Reproducible for a --seed; faster than real time. "
+        "The waypoint format is documented in tellonav/log/flightplan.py.",
+    )
+
+
+def configure_sim_record(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--course", required=True, help="course YAML (config/courses/...)")
+    p.add_argument("--path", required=True, help="waypoint YAML (config/paths/...)")
+    p.add_argument("--out", required=True, help="log file to write")
+    p.add_argument("--seed", type=int, default=0, help="seed of wobble, sensor and image noise")
+    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
+    p.add_argument("--sdk", choices=("1.3", "2.0"), default="2.0", help="SDK version of the state packets")
+    p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
+    p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
+    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
+    p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
+    p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
+    p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
+    p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
+    p.add_argument(
+        "--background-scale",
+        type=int,
+        choices=(1, 2, 4),
+        default=4,
+        help="room (not markers) rendered at 1/N resolution; 4 keeps recording faster than real time",
+    )
+    p.add_argument("--supersample", type=int, choices=(1, 2, 3, 4), default=2, help="marker rays per pixel axis")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=run_sim_record)
+
+
+def run_sim_record(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tellonav.camera import load_camera
+    from tellonav.course import load_course
+    from tellonav.log.flightplan import load_flight_plan
+    from tellonav.log.scripted import CommandEvent, FlightOptions, FrameEvent, ScriptedFlight, StateEvent, TruthEvent
+    from tellonav.log.writer import FlightLogWriter
+    from tellonav.messages import AccessUnit
+    from tellonav.sim.drone import DroneConfig
+    from tellonav.sim.encode import H264Encoder
+    from tellonav.sim.render import Renderer, RenderOptions
+    from tellonav.tello.state import StateParseError, parse_state
+
+    course = load_course(args.course)
+    plan = load_flight_plan(args.path)
+    camera = load_camera(args.camera)
+    width, height = camera.width or 960, camera.height or 720
+    camera = camera.with_size(width, height)
+    flight = ScriptedFlight(
+        course,
+        plan,
+        DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery),
+        FlightOptions(fps=args.fps),
+    )
+    renderer = Renderer(
+        course,
+        camera,
+        RenderOptions(
+            noise_sigma=args.noise,
+            blur_sigma_px=args.blur,
+            motion_blur_px=args.motion_blur,
+            exposure_gain=args.exposure,
+            background_scale=args.background_scale,
+            supersample=args.supersample,
+        ),
+    )
+    encoder = H264Encoder(width, height, args.fps, args.keyframe_interval)
+    rng = np.random.default_rng([args.seed, 0x11D0])  # the image-noise stream, as the UDP simulator seeds it
+    started = time.monotonic()
+    frames = 0
+    last_stamp = 0
+    with FlightLogWriter.open(args.out) as writer:
+        writer.write_run_info(
+            course=args.course,
+            camera=args.camera,
+            seed=args.seed,
+            command_line=shlex.join(sys.argv),
+            path=args.path,
+            source="tellonav sim record",
+            sdk=args.sdk,
+            noise=str(args.noise),
+        )
+        for name in (args.course, args.path, args.camera):
+            writer.attach_file(name)
+        for event in flight.events():
+            if isinstance(event, FrameEvent):
+                image = renderer.render(event.world_T_body * camera.body_T_cam, rng)
+                for unit in encoder.encode(image):
+                    writer.on_access_unit(AccessUnit(event.stamp_ns, unit, is_keyframe(unit)))
+                frames += 1
+                last_stamp = event.stamp_ns
+                if not args.quiet and frames % 300 == 0:
+                    print(f"  {event.stamp_ns / 1e9:6.1f} s simulated, {frames} frames", flush=True)
+            elif isinstance(event, StateEvent):
+                try:
+                    state = parse_state(event.raw, event.stamp_ns)
+                except StateParseError:
+                    state = None  # logged raw all the same, as a live recorder would
+                writer.on_state(event.stamp_ns, event.raw, state)
+            elif isinstance(event, CommandEvent):
+                writer.on_command(event.record)
+            elif isinstance(event, TruthEvent):
+                writer.on_ground_truth(event.truth)
+        for unit in encoder.flush():
+            writer.on_access_unit(AccessUnit(last_stamp, unit, is_keyframe(unit)))
+    wall = time.monotonic() - started
+    sim_s = last_stamp / 1e9
+    if not args.quiet:
+        print(
+            f"tellonav sim record: {frames} frames, {sim_s:.1f} s simulated in {wall:.1f} s "
+            f"({sim_s / wall if wall > 0 else float('inf'):.1f}x real time) -> {args.out}",
+            flush=True,
+        )
+    return 0
