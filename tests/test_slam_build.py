@@ -16,6 +16,7 @@ from slam.cli import ProgressBar
 from slam.detect import DetectorConfig
 from slam.inputs import open_input
 from slam.types import PoseEstimate
+from tellonav.camera import CameraModel
 from tellonav.errors import ConfigError, EstimatorError, InputError
 from tellonav.geometry import Transform
 
@@ -190,3 +191,37 @@ def test_progress_bar_on_a_terminal_and_in_a_log() -> None:
         bar(i)
     lines = out.getvalue().splitlines()
     assert lines[0] == "map build: 100/1000 frames" and len(lines) == 10 and "\r" not in out.getvalue()
+
+
+def test_flight_log_build_uses_video_and_state(tmp_path: Path) -> None:
+    from test_slam_inputs import encode_h264
+
+    from tellonav.camera import body_T_cam_from_tilt
+    from tellonav.log.reader import is_keyframe
+    from tellonav.log.writer import FlightLogWriter
+    from tellonav.messages import AccessUnit, TelloState
+
+    # a camera pointing straight down from a (nearly) level body, so the state's attitude is plausible
+    down = CameraModel(CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy, CAMERA.dist, 640, 480, "down",
+                       body_T_cam_from_tilt(90.0, (0.0, 0.0, 0.0)))
+    n = 12
+    units = encode_h264([render(view(k))[0] for k in range(n)])
+    path = tmp_path / "flight.mcap"
+    t0 = 2_000_000_000
+    with FlightLogWriter.open(path) as log:
+        for k, data in enumerate(units):
+            stamp = t0 + k * 50_000_000
+            roll, pitch, yaw = (view(k) * down.body_T_cam.inverse()).rpy()
+            log.on_state(stamp - 1_000_000, b"", TelloState(stamp - 1_000_000, "2.0", roll, pitch, yaw, (0.0, 0.0, 0.0),
+                                                            (0.0, 0.0, 9.81), 0.9, 0.9, 0.0, 1.0, 1.0, 40.0, 41.0))
+            log.on_access_unit(AccessUnit(stamp, data, is_keyframe(data)))
+    result = build_map(open_input(path), down, CONFIG)
+    s = result.summary
+    assert s.state_packets == n and s.frames_total == n and s.frames_used == n
+    assert [p.stamp_ns for p in result.trajectory] == [t0 + k * 50_000_000 for k in range(n)]
+    for mid, (x, y) in LAYOUT.items():
+        assert np.linalg.norm(result.map.marker(mid).world_T_marker.t - [x, y, 0.0]) < 0.01
+    for k, pose in enumerate(result.trajectory):
+        assert pose.world_T_cam.distance_to(view(k)) < 0.02
+        # body = camera turned back up: level within the views' tilts
+        assert pose.world_T_body.distance_to(pose.world_T_cam) < 1e-9
