@@ -15,8 +15,13 @@ import sys
 import threading
 import types
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from tellonav.errors import ConfigError
+from tellonav.messages import GroundTruth, LinkObserver
+
+if TYPE_CHECKING:
+    from tellonav.sim.server import SimConfig, SimServer
 
 _sim_subparsers: argparse._SubParsersAction | None = None
 _pending: list[tuple[str, Callable[[argparse.ArgumentParser], None], dict[str, object]]] = []
@@ -79,9 +84,11 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
     p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
     p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
+    p.add_argument("--truth-csv", help="write the ground truth here: stamp_ns,x,y,z,qx,qy,qz,qw (world_T_body)")
+    p.add_argument("--truth-hz", type=float, default=20.0, help="ground-truth rate, simulated Hz")
 
 
-def sim_config_from_args(args: argparse.Namespace):  # -> tellonav.sim.server.SimConfig
+def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     """Build the :class:`SimConfig` the serving options describe."""
     from tellonav.sim.drone import DroneConfig
     from tellonav.sim.faults import FaultConfig, parse_loss
@@ -97,7 +104,27 @@ def sim_config_from_args(args: argparse.Namespace):  # -> tellonav.sim.server.Si
         drone=DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery),
         time_scale=args.time_scale, fps=args.fps, keyframe_interval=args.keyframe_interval,
         video_latency_s=args.video_latency_s, render_options=render, faults=faults,
+        ground_truth_hz=args.truth_hz,
     )
+
+
+class TruthCsvWriter(LinkObserver):
+    """Writes each ground truth as a CSV line (simulated ns, metres, unit quaternion x y z w)."""
+
+    def __init__(self, path: str) -> None:
+        try:
+            self._file = open(path, "w", buffering=1)  # noqa: SIM115 - closed by close()
+        except OSError as e:
+            raise ConfigError(f"--truth-csv: cannot write {path}: {e}") from e
+        self._file.write("stamp_ns,x_m,y_m,z_m,qx,qy,qz,qw\n")
+
+    def on_ground_truth(self, truth: GroundTruth) -> None:
+        t, q = truth.world_T_body.t, truth.world_T_body.quat_xyzw()
+        self._file.write(f"{truth.stamp_ns},{t[0]:.5f},{t[1]:.5f},{t[2]:.5f},"
+                         f"{q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{q[3]:.6f}\n")
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def run_sim(args: argparse.Namespace) -> int:
@@ -117,12 +144,23 @@ def run_sim(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    with SimServer(course, camera, config) as server:
+    writer = TruthCsvWriter(args.truth_csv) if args.truth_csv else None
+    try:
+        _serve(SimServer(course, camera, config, observer=writer), course.name, stop)
+    finally:
+        if writer is not None:
+            writer.close()
+    print("tellonav sim: stopped", file=sys.stderr, flush=True)
+    return 0
+
+
+def _serve(server: SimServer, name: str, stop: threading.Event) -> None:
+    with server:
+        while not server.wait_video_ready(0.2):  # announce only once frames can flow at once
+            server.check()
         c = server.config
-        print(f"tellonav sim: serving {course.name!r} on {c.address}:{server.cmd_port} "
+        print(f"tellonav sim: serving {name!r} on {c.address}:{server.cmd_port} "
               f"(state -> :{c.state_port}, video -> :{c.video_port}, sdk {c.drone.sdk}, "
               f"time x{c.time_scale:g})", flush=True)
         while not stop.wait(0.2):
             server.check()
-    print("tellonav sim: stopped", file=sys.stderr, flush=True)
-    return 0

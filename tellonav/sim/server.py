@@ -62,6 +62,7 @@ class SimConfig:
     fps: float = 30.0  # simulated frames per simulated second
     keyframe_interval: int = 30  # frames between keyframes
     video_latency_s: float = 0.0  # simulated delay between a frame's pose and its first packet
+    video: bool = True  # False: no renderer at all (streamon still answers ok)
     render_options: object | None = None  # tellonav.sim.render.RenderOptions; None: its defaults
     faults: FaultConfig = field(default_factory=FaultConfig)
     state_hz: float = 10.0
@@ -96,6 +97,7 @@ class SimServer:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._failure: BaseException | None = None
+        self._video_ready = threading.Event()
         self.drone = SimTello.from_course(course, c.drone)
         self._faults_ctl = FaultInjector(c.faults)
         self._faults_video = FaultInjector(c.faults)  # the video thread owns its own draws
@@ -151,6 +153,10 @@ class SimServer:
         """Run ``fn(drone)`` under the server's lock (for tests and tools that inspect the drone)."""
         with self._lock:
             return fn(self.drone)
+
+    def wait_video_ready(self, timeout_s: float = 30.0) -> bool:
+        """Wait until the renderer is built (the first frames after streamon then come without delay)."""
+        return self._video_ready.wait(timeout_s)
 
     def check(self) -> None:
         """Raise :class:`WorkerFailed` if a server thread has died."""
@@ -250,10 +256,19 @@ class SimServer:
         latency_ns = round(c.video_latency_s * 1e9)
         pending: list[tuple[int, int, bytes]] = []  # (due sim ns, seq, datagram)
         seq = 0
-        renderer = encoder = None
-        packetize = None
+        if not c.video:
+            self._video_ready.set()
+            return
+        from tellonav.sim.encode import H264Encoder, packetize
+        from tellonav.sim.render import Renderer, RenderOptions
+
+        # Built before any streamon: setting up the renderer takes about a second.
+        opts = c.render_options if c.render_options is not None else RenderOptions()
+        renderer = Renderer(self.course, self.camera, opts)  # type: ignore[arg-type]
+        encoder: H264Encoder | None = None
         rng = np.random.default_rng([c.drone.seed, 0x11D0])
         next_frame: int | None = None
+        self._video_ready.set()
         while not self._stop.is_set():
             now = self.sim_time_ns()
             with self._lock:
@@ -262,14 +277,6 @@ class SimServer:
                 client = self._client
                 ports = self.drone.requested_ports
             if streaming and client is not None:
-                if renderer is None:
-                    from tellonav.sim.encode import H264Encoder
-                    from tellonav.sim.encode import packetize as _packetize
-                    from tellonav.sim.render import Renderer, RenderOptions
-
-                    opts = c.render_options if c.render_options is not None else RenderOptions()
-                    renderer = Renderer(self.course, self.camera, opts)
-                    packetize = _packetize
                 if encoder is None:  # a fresh encoder per streamon: the stream starts with a keyframe
                     encoder = H264Encoder(self.camera.width or 960, self.camera.height or 720, c.fps,
                                           c.keyframe_interval)
@@ -281,7 +288,6 @@ class SimServer:
                         self.sent_counts["frames_skipped"] += int(skipped)
                         next_frame += skipped * period
                     image = renderer.render(world_T_body * self.camera.body_T_cam, rng)
-                    assert packetize is not None
                     for unit in encoder.encode(image):
                         for pkt in packetize(unit, VIDEO_PAYLOAD_BYTES):
                             seq += 1
