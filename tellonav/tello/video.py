@@ -97,8 +97,7 @@ class H264Reassembler:
     def mark_gap(self) -> None:
         """Data was lost (known to the caller): drop the unit in progress and wait for a keyframe."""
         self._gaps += 1
-        if self._au_vcl or (self._in_nal and nal_type(bytes(self._buf[:5])) in (NAL_SLICE, NAL_IDR)):
-            self._dropped_gap += 1
+        self._dropped_gap += 1  # the unit the lost bytes belonged to (it may be the one in progress)
         self._au, self._au_vcl, self._au_idr = [], False, False
         self._buf.clear()
         self._in_nal = False
