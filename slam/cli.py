@@ -17,15 +17,7 @@ from typing import TextIO
 
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
 from slam.export import FORMATS, export_map
-from slam.inputs import (
-    CSV_SUFFIXES,
-    LOG_SUFFIXES,
-    VIDEO_SUFFIXES,
-    image_files,
-    input_kind,
-    open_input,
-    parse_marker_sizes,
-)
+from slam.inputs import LOG_SUFFIXES, image_files, input_kind, open_input, parse_marker_sizes
 from slam.mapfile import load_map, save_map
 from tellonav.camera import load_camera
 from tellonav.errors import ConfigError, InputError
@@ -220,7 +212,3 @@ def run_export(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(text)
     return 0
-
-
-# Suffixes the build accepts, for help texts and other modules.
-INPUT_SUFFIXES = tuple(sorted(LOG_SUFFIXES | VIDEO_SUFFIXES | CSV_SUFFIXES))
