@@ -1,0 +1,96 @@
+"""A recorder killed with SIGKILL mid-write leaves a log that is read up to its last complete chunk,
+reported as not closed cleanly, and that ``tellonav log recover`` turns into a clean file."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tellonav.log import open_log
+from tellonav.log.topics import STATE, STATE_RAW
+
+# The writer process: 100 Hz of state with simulated stamps (chunks of 0.2 s of log time), paced by a short
+# real sleep so the test can kill it mid-flight. It reports how many messages are flushed to the file.
+WRITER = r"""
+import sys, time
+from tellonav.log import FlightLogWriter
+from tellonav.messages import TelloState
+
+w = FlightLogWriter.open(sys.argv[1], chunk_duration_ns=200_000_000)
+last = -1
+i = 0
+while True:
+    stamp = i * 10_000_000
+    s = TelloState(stamp, "2.0", 0.001 * i, 0.0, 0.5, (0.1, 0.0, 0.0), (0.0, 0.0, 9.81), 0.4, 0.4, 148.0,
+                   0.8, i / 100, 50.0, 53.0)
+    w.on_state(stamp, f"seq:{i};".encode(), s)
+    i += 1
+    if w.messages_flushed != last:
+        last = w.messages_flushed
+        print(last, flush=True)
+    time.sleep(0.001)
+"""
+
+
+def _tellonav(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "tellonav.cli", *args], capture_output=True, text=True, timeout=120, check=False
+    )
+
+
+def test_sigkill_mid_write_then_info_and_recover(tmp_path: Path) -> None:
+    log = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(log)], stdout=subprocess.PIPE, text=True, env={**os.environ}
+    )
+    flushed = 0
+    try:
+        deadline = time.monotonic() + 60
+        assert proc.stdout is not None
+        while flushed < 400 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            flushed = int(line)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    assert flushed >= 400, "the writer never flushed 400 messages"
+
+    # The file ends mid-data: no footer, so the seeking reader cannot be used.
+    with open_log(log) as r:
+        s = r.summary()
+        assert not s.closed_cleanly
+        # every message of the completed chunks: at least what was flushed when we last heard,
+        # at most one more chunk (the kill may land after a flush we did not read yet)
+        assert flushed <= s.recovered_messages <= flushed + 2 * 2 * 20 + 10
+        raw = [m.payload.raw for m in r.messages(topics=STATE_RAW)]
+        n = len(raw)
+        assert raw == [f"seq:{i};".encode() for i in range(n)]  # exactly the first n, in order
+        states = [m.payload for m in r.messages(topics=STATE)]
+        assert [st.stamp_ns for st in states] == [i * 10_000_000 for i in range(n)]
+        assert s.message_count == 2 * n
+
+    info = _tellonav("log", "info", str(log))
+    assert info.returncode == 0, info.stderr
+    assert "closed cleanly  NO" in info.stdout
+    assert f"{2 * n} messages read from" in info.stdout
+    assert "/tello/state_raw" in info.stdout
+
+    fixed = tmp_path / "fixed.mcap"
+    rec = _tellonav("log", "recover", str(log), "--out", str(fixed))
+    assert rec.returncode == 0, rec.stderr
+    info2 = _tellonav("log", "info", "--json", str(fixed))
+    assert info2.returncode == 0, info2.stderr
+    summary = json.loads(info2.stdout)
+    assert summary["closed_cleanly"] is True
+    assert summary["message_count"] == 2 * n
+    with open_log(fixed) as r:
+        assert r.closed_cleanly
+        assert [m.payload.raw for m in r.messages(topics=STATE_RAW)] == raw
