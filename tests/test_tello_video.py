@@ -79,7 +79,8 @@ def test_real_packets_give_the_same_68_frames_as_decoding_the_whole_file(tello_v
         assert np.array_equal(got.image, want)
     assert [f.index for f in frames] == list(range(68))
     # SPS + PPS + IDR form the one keyframe unit; nothing was lost or skipped; the units are the stream.
-    assert units[0].keyframe and [nal_type(units[0].data[i:]) for i in (0, 18, 26)][:1] == [7]
+    assert units[0].keyframe and units[0].data.startswith(packets[0] + packets[1])  # SPS, PPS, then the IDR
+    assert nal_type(packets[0]) == 7 and nal_type(packets[1]) == 8 and nal_type(packets[2]) == 5
     assert sum(u.keyframe for u in units) == 1
     assert b"".join(u.data for u in units) == (tello_video / "test.h264").read_bytes()
     st = r.stats()
