@@ -323,48 +323,83 @@ class Renderer:
 
     # ----------------------------------------------------------------------------------------------
     def _render_room(self, world_T_cam: Transform) -> np.ndarray:
+        """The room box seen from ``world_T_cam``, at full size (ray-cast at 1/background_scale)."""
         room = self.course.room
         lo = np.array(room.min_m, np.float64)
         hi = np.array(room.max_m, np.float64)
         # A camera leaving the box (a crash) would break the ray casting: keep it just inside.
         c = np.clip(world_T_cam.t, lo + 1e-4, hi - 1e-4)
         d = world_T_cam.R.astype(np.float32) @ self._bg_rays  # (3, N) world directions, |d| = |ray|
-        # Inverse hit distance along each axis: max of the two walls' values, only one is positive.
-        alpha = (1.0 / (hi - c)).astype(np.float32)[:, None]
-        beta = (1.0 / (lo - c)).astype(np.float32)[:, None]
-        q = np.maximum(d * alpha, d * beta)
-        axis = np.argmax(q, axis=0)
-        qmax = np.take_along_axis(q, axis[None], 0)[0]
-        t = 1.0 / np.maximum(qmax, 1e-12)
-        positive = np.take_along_axis(d, axis[None], 0)[0] > 0
-        face = axis * 2 + positive
-        p = c.astype(np.float32)[:, None] + d * t
-        a = self._atlas
-        ua = np.array([fc.u_axis for fc in a.faces])[face]
-        va = np.array([fc.v_axis for fc in a.faces])[face]
-        pu = np.take_along_axis(p, ua[None], 0)[0] - np.array([fc.u_origin for fc in a.faces], np.float32)[face]
-        pv = (p[2] - hi[2]) * -1.0
-        floorish = face >= 4
-        pv = np.where(floorish, np.take_along_axis(p, va[None], 0)[0] - lo[1], pv).astype(np.float32)
-        # Footprint of one background pixel on the surface (major axis), metres.
-        dist_axis = np.abs(np.array([fc.value for fc in a.faces]) - c[[fc.axis for fc in a.faces]])[face]
-        fp = self.options.background_scale * t * t * self._bg_norm / (self.f_px * np.maximum(dist_axis, 1e-6))
-        level = np.clip(np.ceil(np.log2(np.maximum(fp * a.rho, 1e-9))), 0, _ROOM_LEVELS - 1).astype(np.int64)
-        dens = a.density[face, level]
-        size = a.tile_size[face, level]
-        mu = np.clip(pu * dens - 0.5, -0.5, size[:, 0] - 0.5) + a.offset[face, level, 0]
-        mv = np.clip(pv * dens - 0.5, -0.5, size[:, 1] - 0.5) + a.offset[face, level, 1]
+        dx, dy, dz = d[0], d[1], d[2]
+        # Inverse hit distance along each axis: the larger of the two walls' values (only one is > 0).
+        ia = (1.0 / (hi - c)).astype(np.float32)
+        ib = (1.0 / (lo - c)).astype(np.float32)
+        qx = np.maximum(dx * ia[0], dx * ib[0])
+        qy = np.maximum(dy * ia[1], dy * ib[1])
+        qz = np.maximum(dz * ia[2], dz * ib[2])
+        qm = np.maximum(np.maximum(qx, qy), qz)
+        # Pixel code: which axis wins, the signs of d, and the mip level -> index into per-frame tables.
+        code = (qx >= qm).view(np.uint8)
+        code |= (qy >= qm).view(np.uint8) << 1
+        code |= (dx > 0).view(np.uint8) << 2
+        code |= (dy > 0).view(np.uint8) << 3
+        code |= (dz > 0).view(np.uint8) << 4
+        t = np.reciprocal(qm, out=qm)
+        tabs = self._room_tables(c)
+        # Footprint of one background pixel on the surface (major axis) in level-0 texels,
+        # t^2 |ray| * scale / (f * distance to the face); the mip level counts the powers of two below it.
+        g = t * t
+        g *= self._bg_norm
+        g *= cv2.LUT(code, tabs[6]).reshape(-1)
+        for j in range(_ROOM_LEVELS - 1):
+            code += (g > float(2**j)).view(np.uint8) << 5
+        lut = lambda k: cv2.LUT(code, tabs[k]).reshape(-1)  # noqa: E731
+        u = lut(1) * dx
+        u += lut(2) * dy
+        u *= t
+        u += lut(0)
+        v = lut(4) * dy
+        v += lut(5) * dz
+        v *= t
+        v += lut(3)
         shape = self._bg_shape
-        bg = cv2.remap(
-            a.image,
-            mu.astype(np.float32).reshape(shape),
-            mv.astype(np.float32).reshape(shape),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
+        bg = cv2.remap(self._atlas.image, u.reshape(shape), v.reshape(shape), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
         if self.options.background_scale != 1:
             bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
         return bg
+
+    def _room_tables(self, c: np.ndarray) -> np.ndarray:
+        """Per pixel-code lookup tables (7, 256) float32 for camera position ``c`` (world, metres).
+
+        Code bits 0-4: x wins, y wins, dx > 0, dy > 0, dz > 0; bits 5-7: mip level. Rows: u0, u per dx,
+        u per dy, v0, v per dy, v per dz (atlas texels, to multiply by t), footprint factor.
+        """
+        a = self._atlas
+        k = np.arange(256)
+        geo = k & 31
+        axis = np.where(geo & 1, 0, np.where(geo & 2, 1, 2))
+        positive = (geo >> (2 + axis)) & 1
+        face = 2 * axis + positive
+        level = np.minimum(k >> 5, _ROOM_LEVELS - 1)
+        dens = a.density[face, level]
+        off = a.offset[face, level]
+        fa = np.array([[fc.axis, fc.value, fc.u_axis, fc.u_origin, fc.v_origin, fc.v_sign] for fc in a.faces])
+        f_axis, f_value, f_ua, f_uo, f_vo, f_vs = (fa[face, i] for i in range(6))
+        f_ua = f_ua.astype(int)
+        cu = c[f_ua]
+        floorish = f_axis == 2
+        cv = np.where(floorish, c[1], c[2])
+        tab = np.zeros((7, 256))
+        tab[0] = dens * (cu - f_uo) - 0.5 + off[:, 0]
+        tab[1] = np.where(f_ua == 0, dens, 0.0)
+        tab[2] = np.where(f_ua == 1, dens, 0.0)
+        tab[3] = dens * f_vs * (cv - f_vo) - 0.5 + off[:, 1]
+        tab[4] = np.where(floorish, dens * f_vs, 0.0)
+        tab[5] = np.where(floorish, 0.0, dens * f_vs)
+        dist = np.maximum(np.abs(f_value - c[f_axis.astype(int)]), 1e-6)
+        tab[6] = self.options.background_scale * a.rho / (self.f_px * dist)
+        return tab.astype(np.float32)
 
     # ----------------------------------------------------------------------------------------------
     def _visible_markers(self, cam_T_world: Transform) -> list[tuple[CourseMarker, Transform]]:
@@ -436,25 +471,28 @@ class Renderer:
         A = np.array([[k, 0.0, off], [0.0, -k, off], [0.0, 0.0, 1.0]])
         Hm = -(A @ plane)  # sign: the denominator is positive for rays hitting the front of the plane
         rays = self._ss_xy[s * y0 : s * y1, s * x0 : s * x1]
-        rx, ry = rays[..., 0], rays[..., 1]
-        Hf = Hm.astype(np.float32)
-        W = Hf[2, 0] * rx + Hf[2, 1] * ry + Hf[2, 2]
-        valid = W > 1e-9
-        inv = np.where(valid, 1.0 / np.where(valid, W, 1.0), 0.0).astype(np.float32)
-        mu = (Hf[0, 0] * rx + Hf[0, 1] * ry + Hf[0, 2]) * inv
-        mv = (Hf[1, 0] * rx + Hf[1, 1] * ry + Hf[1, 2]) * inv
-        mu[~valid] = -10.0
-        mv[~valid] = -10.0
-        samples = cv2.remap(tex, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        samples = samples.astype(np.float32)
-        if s > 1:
+        # The denominator is linear in the ray, so its minimum over the patch lies on the patch's rim.
+        rim = np.concatenate([rays[0], rays[-1], rays[:, 0], rays[:, -1]])
+        if float((rim @ Hm[2, :2] + Hm[2, 2]).min()) > 1e-6:
+            uv = cv2.perspectiveTransform(rays, Hm)
+        else:  # the plane's horizon crosses the patch: rays beyond it must sample nothing
+            rx, ry = rays[..., 0], rays[..., 1]
+            Hf = Hm.astype(np.float32)
+            W = Hf[2, 0] * rx + Hf[2, 1] * ry + Hf[2, 2]
+            valid = W > 1e-6
+            inv = 1.0 / np.where(valid, W, 1.0)
+            uv = np.empty(rays.shape, np.float32)
+            uv[..., 0] = np.where(valid, (Hf[0, 0] * rx + Hf[0, 1] * ry + Hf[0, 2]) * inv, -10.0)
+            uv[..., 1] = np.where(valid, (Hf[1, 0] * rx + Hf[1, 1] * ry + Hf[1, 2]) * inv, -10.0)
+        samples = cv2.remap(tex, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if s > 1:  # box average of the s x s sub-pixel samples: area-correct coverage at every edge
             samples = cv2.resize(samples, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
-        ink = samples[..., 0:1]
-        alpha = samples[..., 1:2] * (1.0 / 255.0)
-        patch = img[y0:y1, x0:x1].astype(np.float32)
-        # The ink channel is pre-multiplied by alpha (0 outside the print).
-        out = patch * (1.0 - alpha) + ink
-        img[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        ink, alpha = samples[..., 0], samples[..., 1]
+        # The ink channel is pre-multiplied by alpha (0 outside the print): out = bg (1 - a) + ink.
+        patch = img[y0:y1, x0:x1]
+        keep = cv2.merge([255 - alpha] * 3)
+        ink3 = cv2.merge([ink] * 3)
+        img[y0:y1, x0:x1] = cv2.add(cv2.multiply(patch, keep, scale=1.0 / 255.0), ink3)
 
     # ----------------------------------------------------------------------------------------------
     def _make_noise_luts(self, sigma: float) -> tuple[np.ndarray, np.ndarray] | None:
