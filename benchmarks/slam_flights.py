@@ -1,0 +1,113 @@
+"""Shared by the SLAM benchmarks: simulated flights with ground truth, and running estimators over them.
+
+A flight is rendered once by ``tellonav sim record`` (cached under ``benchmarks/.cache``), then read
+back frame by frame: decoded image, the newest state, and the simulator's truth at the frame's stamp.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from slam.detect import DetectorConfig, MarkerDetector
+from slam.inputs import AccessUnitDecoder
+from slam.types import FrameDetections, MarkerDetection
+from tellonav.camera import CameraModel, load_camera
+from tellonav.course import Course, load_course
+from tellonav.geometry import Transform
+from tellonav.log import topics
+from tellonav.log.reader import open_log
+from tellonav.messages import AccessUnit, GroundTruth, TelloState
+
+REPO = Path(__file__).resolve().parents[1]
+CACHE = REPO / "benchmarks" / ".cache"
+
+
+@dataclass
+class Flight:
+    name: str
+    course: Course
+    camera: CameraModel
+    frames: list[FrameDetections]  # detections of every frame, in order
+    states: list[TelloState | None]  # the newest state before each frame
+    world_T_cam_true: list[Transform]  # truth at each frame's stamp
+
+
+def record(course: str, path: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> Path:
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-m", "tellonav.cli", "sim", "record", "--course", course, "--path", path,
+               "--seed", str(seed), "--out", str(out), "--quiet", *extra]
+        subprocess.run(cmd, check=True, cwd=REPO)
+    return out
+
+
+def _nearest_truth(truth: list[GroundTruth], stamps: np.ndarray, stamp_ns: int) -> Transform:
+    i = int(np.searchsorted(stamps, stamp_ns))
+    i = min(max(i, 0), len(truth) - 1)
+    if i > 0 and abs(stamps[i - 1] - stamp_ns) < abs(stamps[i] - stamp_ns):
+        i -= 1
+    return truth[i].world_T_body
+
+
+def load_flight(name: str, course_path: str, log_path: Path, detector: DetectorConfig | None = None) -> Flight:
+    course = load_course(REPO / course_path)
+    camera = load_camera(REPO / "config/cameras/tello.yaml")
+    det = MarkerDetector(detector or DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m))
+    decoder = AccessUnitDecoder()
+    truth: list[GroundTruth] = []
+    images: list[tuple[int, np.ndarray, TelloState | None]] = []
+    state: TelloState | None = None
+    with open_log(log_path) as log:
+        for msg in log.messages([topics.VIDEO, topics.STATE, topics.GROUND_TRUTH]):
+            p = msg.payload
+            if isinstance(p, TelloState):
+                state = p
+            elif isinstance(p, GroundTruth):
+                truth.append(p)
+            elif isinstance(p, AccessUnit):
+                for img in decoder.decode(p):
+                    images.append((p.stamp_ns, img, state))
+    stamps = np.array([t.stamp_ns for t in truth])
+    frames, states, truths = [], [], []
+    for stamp, img, st in images:
+        frames.append(det.detect(img, camera, stamp))
+        states.append(st)
+        truths.append(_nearest_truth(truth, stamps, stamp) * camera.body_T_cam)
+    return Flight(name, course, camera, frames, states, truths)
+
+
+def with_corner_noise(flight: Flight, sigma_px: float, seed: int) -> list[FrameDetections]:
+    """The flight's detections with seeded Gaussian noise on every corner (candidates recomputed)."""
+    from slam.detect import make_detection
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in flight.frames:
+        dets = []
+        for d in f.detections:
+            noisy = d.corners_px + rng.normal(0.0, sigma_px, size=(4, 2))
+            dets.append(make_detection(d.marker_id, noisy, d.size_m, flight.camera))
+        out.append(FrameDetections(f.stamp_ns, f.image_size, tuple(dets), f.rejected_near_border))
+    return out
+
+
+def marker_errors(course: Course, markers) -> tuple[dict[int, float], dict[int, float]]:
+    """Position (m) and orientation (rad) error of each estimated marker against the course."""
+    pos, ang = {}, {}
+    for m in markers:
+        try:
+            t = course.marker(m.marker_id).world_T_marker
+        except KeyError:
+            continue
+        pos[m.marker_id] = float(np.linalg.norm(m.world_T_marker.t - t.t))
+        ang[m.marker_id] = float(m.world_T_marker.angle_to(t))
+    return pos, ang
+
+
+def detection_only(d: MarkerDetection) -> MarkerDetection:
+    return d
