@@ -61,6 +61,22 @@ def test_sdk20_mission_pad_detected() -> None:
 
 
 @pytest.mark.parametrize(
+    "raw",
+    [
+        LIVE_13,
+        REAL_STATE_20,
+        REAL_STATE_20.replace(b"mid:-1;x:0;y:0;z:0;mpry:0,0,0;", b"mid:4;x:50;y:-20;z:100;mpry:1,2,-30;"),
+    ],
+)
+def test_any_field_order_parses_the_same(raw: bytes) -> None:
+    # The canonical order takes a fast path; any other order, extra keys or spaces the general one.
+    pairs = raw.strip().rstrip(b";").split(b";")
+    shuffled = b";".join(reversed(pairs)) + b";extra:1;\r\n"
+    assert parse_state(shuffled, 5) == parse_state(raw, 5)
+    assert parse_state(b" " + raw.replace(b";", b"; ") + b"  ", 5) == parse_state(raw, 5)
+
+
+@pytest.mark.parametrize(
     ("raw", "reason"),
     [
         (b"", StateRejectReason.EMPTY),
@@ -81,6 +97,9 @@ def test_sdk20_mission_pad_detected() -> None:
         (REAL_STATE_13.replace(b"tof:10", b"tof:nan"), StateRejectReason.BAD_VALUE),
         (REAL_STATE_13.replace(b"h:0", b"h:"), StateRejectReason.BAD_VALUE),
         (REAL_STATE_20.replace(b"mpry:0,0,0", b"mpry:0,0"), StateRejectReason.BAD_VALUE),
+        (REAL_STATE_20.replace(b"mpry:0,0,0", b"mpry:0,x,0"), StateRejectReason.BAD_VALUE),
+        (REAL_STATE_20.replace(b"mid:-1", b"mid:inf"), StateRejectReason.BAD_VALUE),
+        (REAL_STATE_13.replace(b"yaw:0", b"yaw:1e999"), StateRejectReason.BAD_VALUE),
     ],
 )
 def test_bad_packets_raise_state_parse_error(raw: bytes, reason: StateRejectReason) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +39,22 @@ _REQUIRED = (
     "agx", "agy", "agz",
 )  # fmt: skip
 _MISSION = ("mid", "x", "y", "z", "mpry")
+_NUM = rb"(-?\d+(?:\.\d+)?)"
+_FAST_13 = re.compile(b"".join(k.encode() + b":" + _NUM + b";" for k in _REQUIRED))
+_FAST_20 = re.compile(
+    b"mid:"
+    + _NUM
+    + b";x:"
+    + _NUM
+    + b";y:"
+    + _NUM
+    + b";z:"
+    + _NUM
+    + b";mpry:"
+    + b",".join([_NUM] * 3)
+    + b";"
+    + _FAST_13.pattern
+)
 
 
 class StateRejectReason(StrEnum):
@@ -77,6 +94,19 @@ def parse_state(raw: bytes, stamp_ns: int) -> TelloState:
     Raises StateParseError (a DecodeError) with a ``reason`` for empty, binary (e.g. starting with
     0xCC), truncated, malformed, incomplete or non-numeric packets. Unknown extra keys are ignored.
     """
+    # Fast path: the exact field order every Tello sends (one regex match, numbers only digits).
+    body = raw.rstrip()
+    m = _FAST_13.fullmatch(body)
+    if m is not None:
+        return _build(stamp_ns, "1.3", list(map(float, m.groups())), None, raw)
+    m = _FAST_20.fullmatch(body)
+    if m is not None:
+        g = list(map(float, m.groups()))
+        return _build(stamp_ns, "2.0", g[7:], g[:7], raw)
+    return _parse_general(raw, stamp_ns)
+
+
+def _parse_general(raw: bytes, stamp_ns: int) -> TelloState:
     if not raw:
         raise StateParseError(StateRejectReason.EMPTY, "empty packet")
     if raw[0] == 0xCC:
@@ -93,57 +123,59 @@ def parse_state(raw: bytes, stamp_ns: int) -> TelloState:
     if not text.endswith(";"):
         # A real packet ends every pair with ';': a cut one may end mid-number and still parse as one.
         raise StateParseError(StateRejectReason.TRUNCATED, f"no final ';' in {text[-24:]!r}")
-    fields: dict[str, str] = {}
-    for part in text[:-1].split(";"):
-        key, sep, value = part.partition(":")
-        if not sep or not key or key in fields:
-            raise StateParseError(StateRejectReason.MALFORMED, f"part {part!r}")
-        fields[key] = value
+    parts = text[:-1].split(";")
+    bad = next((part for part in parts if ":" not in part), None)
+    if bad is not None:
+        raise StateParseError(StateRejectReason.MALFORMED, f"part {bad!r}")
+    fields = {key.strip(): value for key, _, value in (part.partition(":") for part in parts)}
+    if len(fields) != len(parts) or "" in fields:
+        raise StateParseError(StateRejectReason.MALFORMED, "duplicated or empty key")
     missing = [k for k in _REQUIRED if k not in fields]
     if missing:
         raise StateParseError(StateRejectReason.MISSING_FIELD, f"missing {', '.join(missing)}")
-
-    bat = _float(fields, "bat")
-    if not 0.0 <= bat <= 100.0:
-        raise StateParseError(StateRejectReason.BAD_VALUE, f"bat:{fields['bat']}")
-    sdk = "1.3"
-    pad_id = -1
-    pad_pos: tuple[float, float, float] | None = None
-    pad_rpy: tuple[float, float, float] | None = None
+    values = [_float(fields, k) for k in _REQUIRED]
+    mission: list[float] | None = None
     if "mid" in fields:
         absent = [k for k in _MISSION if k not in fields]
         if absent:
             raise StateParseError(StateRejectReason.MISSING_FIELD, f"SDK 2.0 packet missing {', '.join(absent)}")
-        sdk = "2.0"
-        pad_id = int(_float(fields, "mid"))
         mpry = fields["mpry"].split(",")
         if len(mpry) != 3:
             raise StateParseError(StateRejectReason.BAD_VALUE, f"mpry:{fields['mpry']!r}")
-        mp, mr, my = (_num("mpry", s) for s in mpry)
-        px, py, pz = _float(fields, "x"), _float(fields, "y"), _float(fields, "z")
+        mission = [_float(fields, k) for k in ("mid", "x", "y", "z")] + [_num("mpry", v) for v in mpry]
+    return _build(stamp_ns, "1.3" if mission is None else "2.0", values, mission, raw)
+
+
+def _build(stamp_ns: int, sdk: str, values: list[float], mission: list[float] | None, raw: bytes) -> TelloState:
+    """TelloState from the 16 required numbers (``_REQUIRED`` order) and the 7 of SDK 2.0
+    (mid, x, y, z, mpry pitch, roll, yaw), converting units and signs (see the module docstring)."""
+    pitch, roll, yaw, vgx, vgy, vgz, templ, temph, tof, h, bat, baro, flight_s, agx, agy, agz = values
+    if not 0.0 <= bat <= 100.0:
+        raise StateParseError(StateRejectReason.BAD_VALUE, f"bat {bat} in {raw[:32]!r}")
+    pad_id = -1
+    pad_pos: tuple[float, float, float] | None = None
+    pad_rpy: tuple[float, float, float] | None = None
+    if mission is not None:
+        mid, px, py, pz, mp, mr, my = mission
+        pad_id = int(mid)
         if pad_id >= 1:
             pad_pos = (px / 100.0, py / 100.0, pz / 100.0)
             pad_rpy = (math.radians(mr), -math.radians(mp), -math.radians(my))
-
     return TelloState(
         stamp_ns=stamp_ns,
         sdk=sdk,
-        roll_rad=math.radians(_float(fields, "roll")),
-        pitch_rad=-math.radians(_float(fields, "pitch")),
-        yaw_rad=-math.radians(_float(fields, "yaw")),
-        velocity_mps=(_float(fields, "vgx") / 10.0, -_float(fields, "vgy") / 10.0, -_float(fields, "vgz") / 10.0),
-        accel_mps2=(
-            _float(fields, "agx") * _G_PER_MG,
-            -_float(fields, "agy") * _G_PER_MG,
-            -_float(fields, "agz") * _G_PER_MG,
-        ),
-        tof_m=_float(fields, "tof") / 100.0,
-        height_m=_float(fields, "h") / 100.0,
-        baro_m=_float(fields, "baro"),
+        roll_rad=math.radians(roll),
+        pitch_rad=-math.radians(pitch),
+        yaw_rad=-math.radians(yaw),
+        velocity_mps=(vgx / 10.0, -vgy / 10.0, -vgz / 10.0),
+        accel_mps2=(agx * _G_PER_MG, -agy * _G_PER_MG, -agz * _G_PER_MG),
+        tof_m=tof / 100.0,
+        height_m=h / 100.0,
+        baro_m=baro,
         battery_frac=bat / 100.0,
-        flight_time_s=_float(fields, "time"),
-        temp_low_c=_float(fields, "templ"),
-        temp_high_c=_float(fields, "temph"),
+        flight_time_s=flight_s,
+        temp_low_c=templ,
+        temp_high_c=temph,
         mission_pad_id=pad_id,
         mission_pad_position_m=pad_pos,
         mission_pad_rpy_rad=pad_rpy,
