@@ -117,94 +117,171 @@ def detections_from_corners(
 
 # --- edge refinement --------------------------------------------------------------------------------
 
+# Iterate the undistortion to convergence: the corners are distorted back with cv2.projectPoints, so an
+# unconverged inverse (OpenCV's default is 5 iterations) would bias strongly distorted lenses.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
+_PROFILE_TAPS = 17  # samples per intensity profile across an edge
+_MIN_SIDE_PX = 12.0  # smaller markers keep ArUco's corners: too few pixels per cell for a profile
 
-def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    h, w = img.shape
-    x = np.clip(x, 0.0, w - 1.001)
-    y = np.clip(y, 0.0, h - 1.001)
-    x0 = np.floor(x).astype(np.intp)
-    y0 = np.floor(y).astype(np.intp)
-    fx = x - x0
-    fy = y - y0
-    a = img[y0, x0]
-    b = img[y0, x0 + 1]
-    c = img[y0 + 1, x0]
-    d = img[y0 + 1, x0 + 1]
-    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+@dataclass(frozen=True)
+class EdgeRefineConfig:
+    """Tuning of ``refine_corners_by_edges_batch``. Pixels and grey levels.
+
+    A refined corner may move ``max(max_shift_px, max_shift_fraction * longest side)`` from ArUco's:
+    ArUco's usual error is 0.2-0.7 px, but on strongly foreshortened floor markers (sides 10-25 px by
+    60-80 px) its corners were measured up to 2.9 px off, and the refinement finds those edges correctly.
+    """
+
+    cells: int = 9  # cells across the marker incl. its black border (7x7 data bits + 2)
+    max_shift_px: float = 1.5  # a refined corner further than the limit from ArUco's keeps ArUco's
+    max_shift_fraction: float = 0.05  # ... the limit grows with the marker's longest side
+    min_contrast: float = 20.0  # quiet zone minus ink below this: no edge in that profile
+    samples_per_edge: tuple[int, int] = (8, 24)  # fewest, most samples along an edge (about 1 per 2 px)
+    min_valid_fraction: float = 0.25  # an edge with fewer good samples keeps the previous line
+    repeat_shift_px: float = 0.6  # markers whose corners moved more than this get a second, re-centred pass
+
+    def __post_init__(self) -> None:
+        if self.cells < 3 or not self.max_shift_px > 0 or not 0 < self.min_valid_fraction <= 1:
+            raise ConfigError(f"edge refinement: bad settings {self}")
+
+
+def _undistort(px: np.ndarray, camera: CameraModel) -> np.ndarray:
+    return cv2.undistortPoints(
+        px.reshape(-1, 1, 2).astype(np.float64), camera.K, camera.D, criteria=_UNDISTORT_CRITERIA
+    ).reshape(-1, 2)
+
+
+def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median over the last axis of the entries where ``mask``; 0 where none."""
+    v = np.sort(np.where(mask, values, np.inf), axis=-1)
+    n = mask.sum(axis=-1)
+    med = np.take_along_axis(v, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, med, 0.0)
+
+
+def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRefineConfig) -> np.ndarray:
+    """One refinement of corners ``c`` (m, 4, 2), profiles centred on the current edges; (m, 4, 2) px."""
+    m = c.shape[0]
+    nxt = np.roll(c, -1, axis=1)  # edge i runs from corner i to corner i+1
+    edge = nxt - c
+    length = np.sqrt(np.sum(edge * edge, axis=2))  # (m, 4)
+    side = length.mean(axis=1)
+    along = edge / np.maximum(length, 1e-9)[..., None]
+    normal = np.stack([-along[..., 1], along[..., 0]], axis=2)
+    centre = c.mean(axis=1, keepdims=True)
+    inward = np.sum(normal * (0.5 * (c + nxt) - centre), axis=2) < 0.0
+    normal[inward] *= -1.0  # every normal points outward, from the dark border to the bright quiet zone
+    # half-width of a profile: about half a cell (stays inside the 1-cell border and quiet zone), >= 3 px
+    reach = np.clip(0.5 * side / cfg.cells, 3.0, 8.0)  # (m,)
+    s_lo, s_hi = cfg.samples_per_edge
+    n_s = int(np.clip(length.max() / 2.0, s_lo, s_hi))
+    s = np.linspace(0.1, 0.9, n_s)
+    taps = np.linspace(-1.0, 1.0, _PROFILE_TAPS)
+    base = c[:, :, None, :] + s[None, None, :, None] * edge[:, :, None, :]  # (m, 4, S, 2)
+    offs = (reach[:, None] * taps[None, :]).astype(np.float32)  # (m, T)
+    nf = normal.astype(np.float32)
+    bf = base.astype(np.float32)
+    xs = bf[..., 0:1] + offs[:, None, None, :] * nf[:, :, None, None, 0]  # (m, 4, S, T)
+    ys = bf[..., 1:2] + offs[:, None, None, :] * nf[:, :, None, None, 1]
+    rows = m * 4 * n_s
+    prof = cv2.remap(
+        gray,
+        xs.reshape(rows, _PROFILE_TAPS),
+        ys.reshape(rows, _PROFILE_TAPS),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    third = _PROFILE_TAPS // 3
+    lo = prof[:, :third].mean(axis=1)
+    hi = prof[:, -third:].mean(axis=1)
+    half = 0.5 * (lo + hi)
+    above = prof >= half[:, None]
+    rising = ~above[:, :-1] & above[:, 1:]  # (rows, T-1): dark-to-bright crossings
+    # of several crossings (noise, a neighbouring structure) take the one nearest the current edge
+    dist = np.abs(np.arange(_PROFILE_TAPS - 1) - 0.5 * (_PROFILE_TAPS - 2))
+    j = np.argmin(np.where(rising, dist[None, :], np.inf), axis=1)
+    r_idx = np.arange(rows)
+    ok = (hi - lo > cfg.min_contrast) & rising[r_idx, j]
+    p0 = prof[r_idx, j]
+    p1 = prof[r_idx, j + 1]
+    frac = np.clip((half - p0) / np.where(p1 > p0, p1 - p0, 1.0), 0.0, 1.0)
+    o = (taps[j] + frac * (2.0 / (_PROFILE_TAPS - 1))) * np.repeat(reach, 4 * n_s)
+    pts = base.reshape(rows, 2) + o[:, None] * np.repeat(normal.reshape(-1, 2), n_s, axis=0)
+    und = _undistort(np.concatenate([pts, c.reshape(-1, 2)]), camera)
+    und_c = und[rows:].reshape(m, 4, 2)
+    und = und[:rows].reshape(m, 4, n_s, 2)
+    ok = ok.reshape(m, 4, n_s)
+    f_px = 0.5 * (camera.fx + camera.fy)
+    for _ in range(2):  # fit, drop samples far off the line, refit
+        w = ok.astype(np.float64)
+        wsum = np.maximum(ok.sum(axis=2), 1)[..., None]
+        mean = np.sum(und * w[..., None], axis=2) / wsum  # (m, 4, 2)
+        dx = (und - mean[:, :, None, :]) * w[..., None]
+        sxx = np.sum(dx[..., 0] ** 2, axis=2)
+        syy = np.sum(dx[..., 1] ** 2, axis=2)
+        sxy = np.sum(dx[..., 0] * dx[..., 1], axis=2)
+        theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis (total least squares)
+        nrm = np.stack([-np.sin(theta), np.cos(theta)], axis=2)
+        off = np.sum(nrm * mean, axis=2)
+        resid_px = np.abs(np.sum(und * nrm[:, :, None, :], axis=3) - off[..., None]) * f_px
+        ok = ok & (resid_px < np.maximum(0.5, 3.0 * _masked_median(resid_px, ok))[..., None])
+    # an edge with too few good samples keeps the line through its two current corners
+    d = np.roll(und_c, -1, axis=1) - und_c
+    chord_n = np.stack([-d[..., 1], d[..., 0]], axis=2) / np.maximum(np.linalg.norm(d, axis=2), 1e-12)[..., None]
+    good = (ok.sum(axis=2) >= max(4, int(np.ceil(cfg.min_valid_fraction * n_s))))[..., None]
+    nrm = np.where(good, nrm, chord_n)
+    off = np.where(good[..., 0], off, np.sum(chord_n * und_c, axis=2))
+    lines = np.concatenate([nrm, -off[..., None]], axis=2)  # homogeneous lines (m, 4, 3)
+    hom = np.cross(np.roll(lines, 1, axis=1), lines)  # corner i lies on edges i-1 and i
+    wz = hom[..., 2]
+    sane = np.abs(wz) > 1e-12
+    xy = hom[..., :2] / np.where(sane, wz, 1.0)[..., None]
+    pts3 = np.concatenate([xy.reshape(-1, 2), np.ones((m * 4, 1))], axis=1)
+    px, _ = cv2.projectPoints(pts3.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
+    px = px.reshape(m, 4, 2)
+    return np.where((sane & np.all(np.isfinite(px), axis=2))[..., None], px, c)
+
+
+def refine_corners_by_edges_batch(
+    gray: np.ndarray, corners_px: np.ndarray, camera: CameraModel, config: EdgeRefineConfig | None = None
+) -> np.ndarray:
+    """Corners (M, 4, 2) of M markers re-estimated from their outer border edges, all at once.
+
+    ``gray``: uint8 image; ``corners_px``: ArUco's corners (distorted pixels, TL, TR, BR, BL). For every
+    edge of every marker, intensity profiles are sampled across the edge (inner 10 %..90 % of it, ±about
+    half a cell along the outward normal) with ONE ``cv2.remap``; the edge lies where each profile crosses
+    half-way between the dark border and the bright quiet zone (sub-pixel, linear interpolation). The edge
+    points are undistorted and a line fitted per edge by total least squares in normalised coordinates
+    (where edges are straight whatever the lens), with one pass rejecting outliers; adjacent lines
+    intersect in the corners, which are distorted back to pixels. Markers whose corners moved far get a
+    second pass centred on the new edges. An edge with too few good samples keeps its previous line; a
+    corner that ends up too far from ArUco's (``EdgeRefineConfig``) keeps ArUco's.
+    """
+    cfg = config or EdgeRefineConfig()
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    out = c.copy()
+    if c.shape[0] == 0:
+        return out
+    side = np.linalg.norm(c - np.roll(c, -1, axis=1), axis=2).mean(axis=1)
+    big = np.nonzero((side >= _MIN_SIDE_PX) & np.all(np.isfinite(c), axis=(1, 2)))[0]
+    if big.size == 0:
+        return out
+    c0 = c[big]
+    r = _edge_pass(gray, c0, camera, cfg)
+    again = np.nonzero(np.max(np.linalg.norm(r - c0, axis=2), axis=1) > cfg.repeat_shift_px)[0]
+    if again.size:
+        r[again] = _edge_pass(gray, r[again], camera, cfg)
+    longest = np.linalg.norm(c0 - np.roll(c0, -1, axis=1), axis=2).max(axis=1)
+    limit = np.maximum(cfg.max_shift_px, cfg.max_shift_fraction * longest)
+    keep = np.linalg.norm(r - c0, axis=2) <= limit[:, None]
+    out[big] = np.where(keep[..., None], r, c0)
+    return out
 
 
 def refine_corners_by_edges(gray: np.ndarray, corners_px: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """Corners (4, 2) re-estimated from the four outer border edges; the input when the fit fails.
-
-    For each edge: samples along it (inner 10 %..90 %), at each a 1-D intensity profile across the edge
-    (±``r`` px along the image normal); the edge is where the profile crosses half-way between the dark
-    inside and the bright quiet zone (sub-pixel, linear interpolation). Edge points are undistorted and a
-    line is fitted by total least squares in normalised coordinates (where edges are straight); adjacent
-    lines intersect in the corners, which are distorted back to pixels.
-    """
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
-    if side < 12.0:
-        return c
-    g = gray.astype(np.float32)
-    K, D = camera.K, camera.D
-    centre = c.mean(axis=0)
-    # half-width of the profile: about half a marker cell, at least 3 px
-    r = max(3.0, min(0.5 * side / 9.0, 8.0))
-    offs = np.linspace(-r, r, int(4 * r) + 1)
-    lines = []
-    for i in range(4):
-        p, q = c[i], c[(i + 1) % 4]
-        d = q - p
-        length = np.linalg.norm(d)
-        d = d / length
-        nrm = np.array([-d[1], d[0]])
-        if np.dot(nrm, (p + q) / 2 - centre) < 0:  # normal points outward (to the bright quiet zone)
-            nrm = -nrm
-        n_samp = max(8, int(length / 2))
-        s = np.linspace(0.1, 0.9, n_samp)
-        base = p[None, :] + s[:, None] * (q - p)[None, :]
-        xs = base[:, 0:1] + offs[None, :] * nrm[0]
-        ys = base[:, 1:2] + offs[None, :] * nrm[1]
-        prof = _bilinear(g, xs.ravel(), ys.ravel()).reshape(xs.shape)
-        lo = prof[:, : len(offs) // 3].mean(axis=1)
-        hi = prof[:, -(len(offs) // 3) :].mean(axis=1)
-        ok = hi - lo > 20.0
-        pts = []
-        for k in np.nonzero(ok)[0]:
-            half = 0.5 * (lo[k] + hi[k])
-            above = prof[k] >= half
-            # last dark-to-bright crossing nearest the centre of the profile
-            idx = np.nonzero(~above[:-1] & above[1:])[0]
-            if idx.size == 0:
-                continue
-            j = idx[np.argmin(np.abs(idx - len(offs) / 2))]
-            f = (half - prof[k, j]) / (prof[k, j + 1] - prof[k, j])
-            o = offs[j] + f * (offs[j + 1] - offs[j])
-            pts.append(base[k] + o * nrm)
-        if len(pts) < 4:
-            return c
-        pts_a = np.array(pts).reshape(-1, 1, 2)
-        und = cv2.undistortPoints(pts_a, K, D).reshape(-1, 2)
-        m = und.mean(axis=0)
-        _, _, vt = np.linalg.svd(und - m)
-        direction = vt[0]
-        normal = np.array([-direction[1], direction[0]])
-        lines.append((normal, float(normal @ m)))
-    out = []
-    for i in range(4):
-        (n1, d1), (n2, d2) = lines[(i - 1) % 4], lines[i]  # corner i lies on edges i-1 and i
-        A = np.array([n1, n2])
-        if abs(np.linalg.det(A)) < 1e-9:
-            return c
-        out.append(np.linalg.solve(A, np.array([d1, d2])))
-    und_c = np.array(out)
-    pts3 = np.hstack([und_c, np.ones((4, 1))])
-    px, _ = cv2.projectPoints(pts3.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
-    px = px.reshape(4, 2)
-    if np.max(np.linalg.norm(px - c, axis=1)) > 3.0:  # the fit wandered off: keep ArUco's corners
-        return c
-    return px
+    """One marker's corners (4, 2) refined by ``refine_corners_by_edges_batch`` (default tuning)."""
+    return refine_corners_by_edges_batch(gray, np.asarray(corners_px).reshape(1, 4, 2), camera)[0]
 
 
 class MarkerDetector:
@@ -214,7 +291,9 @@ class MarkerDetector:
         self.config = config or DetectorConfig()
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = REFINE_METHODS[self.config.corner_refinement]
-        self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.config.dictionary), params)
+        dictionary = aruco_dictionary(self.config.dictionary)
+        self._detector = cv2.aruco.ArucoDetector(dictionary, params)
+        self._edge = EdgeRefineConfig(cells=int(dictionary.markerSize) + 2)
 
     def detect(self, image: np.ndarray, camera: CameraModel, stamp_ns: int) -> FrameDetections:
         """Markers in ``image`` (gray or BGR uint8) taken by ``camera`` at ``stamp_ns``."""
@@ -236,12 +315,9 @@ class MarkerDetector:
                 found[mid] = c
         found = {k: v for k, v in found.items() if np.all(np.isfinite(v))}
         if self.config.edge_refine:
-            found = {
-                k: (
-                    v
-                    if near_border(v, (w, h), self.config.border_fraction)
-                    else refine_corners_by_edges(gray, v, camera)
-                )
-                for k, v in found.items()
-            }
+            # markers at the border are dropped later anyway: refine only the others, all in one batch
+            inner = [k for k, v in found.items() if not near_border(v, (w, h), self.config.border_fraction)]
+            if inner:
+                refined = refine_corners_by_edges_batch(gray, np.stack([found[k] for k in inner]), camera, self._edge)
+                found.update(zip(inner, refined, strict=True))
         return detections_from_corners(found, camera, stamp_ns, (w, h), self.config)
