@@ -105,7 +105,9 @@ class SimServer:
         self._truth = self.drone.ground_truth()
         self._body: BodyState = self.drone.body
         self._streaming = False
-        self.sent_counts = {"reply": 0, "state": 0, "stray": 0, "video": 0, "frames": 0, "frames_skipped": 0}
+        # Counters for tests and diagnostics; state_ticks counts state packets due (sent or dropped).
+        self.sent_counts = {"reply": 0, "state_ticks": 0, "state": 0, "stray": 0, "video": 0, "frames": 0,
+                            "frames_skipped": 0}
         try:
             self._cmd_sock = self._udp((c.address, c.cmd_port))
             self._state_sock = self._udp((c.address, 0))
@@ -234,17 +236,16 @@ class SimServer:
                     heapq.heappush(outq, (r.due_ns + delay, seq, r.data, client))
             while outq and outq[0][0] <= now:
                 _, _, data, addr = heapq.heappop(outq)
-                self._cmd_sock.sendto(data, addr)
-                self.sent_counts["reply"] += 1
+                if _send(self._cmd_sock, data, addr):
+                    self.sent_counts["reply"] += 1
             if state_text is not None and client is not None:
                 next_state = _next_tick(next_state, state_period, now)
                 dest = (client[0], ports[0] if ports else c.state_port)
-                if not self._faults_ctl.drop_state():
-                    self._state_sock.sendto(state_text.encode("ascii"), dest)
+                self.sent_counts["state_ticks"] += 1
+                if not self._faults_ctl.drop_state() and _send(self._state_sock, state_text.encode("ascii"), dest):
                     self.sent_counts["state"] += 1
                 stray = self._faults_ctl.stray_packet()
-                if stray is not None:
-                    self._state_sock.sendto(stray, dest)
+                if stray is not None and _send(self._state_sock, stray, dest):
                     self.sent_counts["stray"] += 1
             if self.observer is not None and now >= next_truth:
                 next_truth = _next_tick(next_truth, truth_period, now)
@@ -303,11 +304,8 @@ class SimServer:
                 if client is None or self._faults_video.drop_video_packet():
                     continue
                 dest = (client[0], ports[1] if ports else c.video_port)
-                try:
-                    self._video_sock.sendto(pkt, dest)
-                except BlockingIOError:
-                    continue  # a full socket buffer loses the datagram, as Wi-Fi would
-                self.sent_counts["video"] += 1
+                if _send(self._video_sock, pkt, dest):
+                    self.sent_counts["video"] += 1
             wake = [next_frame] if next_frame is not None else []
             if pending:
                 wake.append(pending[0][0])
@@ -319,3 +317,12 @@ def _next_tick(previous: int, period: int, now: int) -> int:
     """The next due time of a periodic output; after a stall it restarts from ``now``, no burst."""
     nxt = previous + period
     return nxt if nxt > now else now + period
+
+
+def _send(sock: socket.socket, data: bytes, addr: tuple[str, int]) -> bool:
+    """Send one datagram; a full buffer or nobody listening loses it, as over Wi-Fi (False)."""
+    try:
+        sock.sendto(data, addr)
+        return True
+    except (BlockingIOError, ConnectionRefusedError):
+        return False
