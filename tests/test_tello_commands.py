@@ -74,12 +74,14 @@ def test_late_reply_after_timeout_is_discarded_and_next_command_gets_its_own() -
 
 def test_late_reply_of_another_shape_during_next_command_is_discarded() -> None:
     def script(command: str, n: int) -> list[Reply]:
-        if command in ("takeoff", "battery?"):
-            return [Reply("ok" if command == "takeoff" else "87", delay_s=0.35)]
+        if command == "takeoff":
+            return [Reply("ok", delay_s=0.6)]  # 0.4 s after takeoff gave up: battery? is in flight
+        if command == "battery?":
+            return [Reply("87", delay_s=0.9)]
         return default_script()(command, n)
 
     with FakeDrone(script=script) as drone:
-        ch = channel(drone, command_timeout_s=0.2, query_timeout_s=1.0)
+        ch = channel(drone, command_timeout_s=0.2, query_timeout_s=2.0)
         try:
             with pytest.raises(TelloTimeout):
                 ch.send("takeoff")

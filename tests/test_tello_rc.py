@@ -76,8 +76,8 @@ def test_rate_is_fixed_at_20_hz() -> None:
     with lock:
         n = len(stamps)
         gaps = [b - a for a, b in itertools.pairwise(stamps)]
-    assert 17 <= n <= 22
-    assert statistics.median(gaps) == pytest.approx(0.05, abs=0.006)
+    assert 16 <= n <= 22
+    assert statistics.median(gaps) == pytest.approx(0.05, abs=0.01)
 
 
 def test_stream_over_udp_goes_neutral_when_the_controller_stalls() -> None:

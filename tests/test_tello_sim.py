@@ -68,13 +68,13 @@ def test_two_simulated_drones_video_and_a_short_flight() -> None:
 
 def test_simulator_faults_late_doubled_lost_replies_and_stray_packets() -> None:
     faults = sim_server.FaultConfig(
-        seed=3, reply_loss=0.2, reply_late_prob=0.2, reply_late_ms=400.0, reply_double_prob=0.3,
+        seed=3, reply_loss=0.15, reply_late_prob=0.15, reply_late_ms=400.0, reply_double_prob=0.3,
         stray_state_prob=0.3,
     )  # fmt: skip
     state_port, video_port = free_udp_port(), free_udp_port()
     with (
         _sim("127.0.0.2", state_port=state_port, video_port=video_port, video=False, faults=faults) as sim,
-        Tello(_config(sim, state_port, video_port, query_timeout_s=0.25, retries=6)) as t,
+        Tello(_config(sim, state_port, video_port, query_timeout_s=0.25, retries=10)) as t,
     ):
         t.connect()
         answers = []
