@@ -191,7 +191,8 @@ def test_rc_stream_and_emergency() -> None:
             t.check()
         rcs = drone.commands("rc ")
         assert len(rcs) >= 4 and set(rcs) == {"rc 30 -20 0 -10"}
-        assert drone.commands()[-1] == "emergency"
+        after = drone.commands()[drone.commands().index("emergency") + 1 :]
+        assert len(after) <= 1  # at most the one rc tick already under way when emergency went out
 
 
 def test_a_port_in_use_is_a_config_error_and_nothing_leaks() -> None:

@@ -150,8 +150,9 @@ class Tello:
     # ---------------------------------------------------------------- raw access
 
     def send(self, command: str, timeout_s: float | None = None) -> str:
-        """Send any SDK command through the channel's rules (see ``tellonav.tello.commands``)."""
-        self._rc.check()
+        """Send any SDK command through the channel's rules (see ``tellonav.tello.commands``).
+
+        A failed rc thread does not block commands (``land`` must still go out); ``check()`` reports it."""
         return self._channel.send(command, timeout_s)
 
     @property
@@ -231,8 +232,8 @@ class Tello:
     def emergency(self) -> None:
         """Stop the motors now. Sent without waiting for the command lock or a reply, so a command in
         flight cannot delay it; its ``ok``, if any, is discarded as a late reply."""
-        self._rc.close()
         self._channel.send_no_reply("emergency")
+        self._rc.close()  # after the stop: the rc stream must not delay it
 
     def stop(self) -> None:
         """Hover in place (SDK 2.0)."""
