@@ -19,6 +19,7 @@ How it works. Every pixel's ray is precomputed once per camera by inverting Open
 
 from __future__ import annotations
 
+import copy
 import math
 import statistics
 from dataclasses import dataclass
@@ -42,6 +43,8 @@ _MARKER_MARGIN = 2
 _INK = 28.0
 _PAPER = 228.0
 _NEAR_M = 1e-3
+# Gaussian sigma, in sample footprints, of the low-pass applied to marker textures with few texels a cell.
+_MINIFY_SIGMA = 0.45
 
 
 @dataclass(frozen=True)
@@ -248,27 +251,40 @@ class _RoomAtlas:
 
 
 class _MarkerTextures:
-    """Cell-aligned (ink, alpha) textures of one dictionary, made on first use per (id, cells_px)."""
+    """(ink, alpha) textures of one dictionary's markers, made on first use per (id, cell_px).
+
+    ``cell_px`` texels per marker cell. From 1 up they are exact, cell-aligned and binary; below 1 (cells
+    smaller than the sample footprint) a 2-texel-per-cell texture is low-pass filtered to the footprint,
+    so minified markers keep their mean ink instead of aliasing. The ink channel is premultiplied by alpha.
+    """
 
     def __init__(self, dictionary: str, quiet_zone_cells: int) -> None:
         self.dictionary = dictionary
         self.quiet = quiet_zone_cells
         self.cells = aruco_dictionary(dictionary).markerSize + 2  # marker proper incl. its black border
         self.total_cells = self.cells + 2 * quiet_zone_cells
-        self._cache: dict[tuple[int, int], np.ndarray] = {}
+        self._cache: dict[tuple[int, float], tuple[np.ndarray, int, int]] = {}
 
-    def get(self, marker_id: int, cell_px: int) -> np.ndarray:
+    def get(self, marker_id: int, cell_px: float) -> tuple[np.ndarray, int, int]:
+        """(texture (h, w, 2) uint8, texels per cell, margin texels) for the wanted texel density."""
         key = (marker_id, cell_px)
-        tex = self._cache.get(key)
-        if tex is None:
-            img = marker_image(self.dictionary, marker_id, self.total_cells * cell_px, self.quiet)
-            ink = (_INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)).round().astype(np.uint8)
-            m = _MARKER_MARGIN
-            tex = np.zeros((ink.shape[0] + 2 * m, ink.shape[1] + 2 * m, 2), np.uint8)
-            tex[m:-m, m:-m, 0] = ink
-            tex[m:-m, m:-m, 1] = 255
-            self._cache[key] = tex
-        return tex
+        hit = self._cache.get(key)
+        if hit is None:
+            per_cell = max(2, int(cell_px))
+            # Low-pass to the sample footprint (up to 1 / cell_px cells); from 4 texels a cell the bilinear
+            # tent suffices. The gaussian width was tuned on the ink-conservation test (tests/test_render_*).
+            sigma = _MINIFY_SIGMA * per_cell / cell_px if cell_px <= 2.0 else 0.0
+            margin = _MARKER_MARGIN + math.ceil(3 * sigma)
+            img = marker_image(self.dictionary, marker_id, self.total_cells * per_cell, self.quiet)
+            ink = _INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)
+            tex = np.zeros((ink.shape[0] + 2 * margin, ink.shape[1] + 2 * margin, 2), np.float32)
+            tex[margin:-margin, margin:-margin, 0] = ink
+            tex[margin:-margin, margin:-margin, 1] = 255.0
+            if sigma > 0:
+                tex = cv2.GaussianBlur(tex, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+            hit = (np.clip(tex + 0.5, 0, 255).astype(np.uint8), per_cell, margin)
+            self._cache[key] = hit
+        return hit
 
 
 class Renderer:
@@ -311,6 +327,20 @@ class Renderer:
         self._noise_luts = self._make_noise_luts(o.noise_sigma)
         self._vignette = self._make_vignette() if o.vignetting else None
         self._motion_kernel = self._make_motion_kernel() if o.motion_blur_px > 0 else None
+
+    def with_options(self, options: RenderOptions) -> Renderer:
+        """A renderer of the same course and camera with other options, sharing the precomputed rays and
+        textures when only the image degradations (noise, blur, exposure, vignetting) differ."""
+        geometric = ("supersample", "background_scale", "texels_per_m", "room_texture_budget",
+                     "quiet_zone_cells", "max_marker_cell_px", "texture_seed")
+        if any(getattr(options, k) != getattr(self.options, k) for k in geometric):
+            return Renderer(self.course, self.camera, options)
+        other = copy.copy(self)
+        other.options = options
+        other._noise_luts = other._make_noise_luts(options.noise_sigma)
+        other._vignette = other._make_vignette() if options.vignetting else None
+        other._motion_kernel = other._make_motion_kernel() if options.motion_blur_px > 0 else None
+        return other
 
     # ----------------------------------------------------------------------------------------------
     def render(self, world_T_cam: Transform, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -447,27 +477,28 @@ class Renderer:
         return bx0, by0, bx1, by1
 
     def _draw_marker(self, img: np.ndarray, marker: CourseMarker, cam_T_marker: Transform) -> None:
+        """Paint one marker (facing the camera) over ``img`` in place, anti-aliased."""
         tex_info = self._markers
         cell_m = marker.size_m / tex_info.cells
-        half_m = 0.5 * tex_info.total_cells * cell_m
-        box = self._marker_bbox(cam_T_marker, half_m + _MARKER_MARGIN * cell_m / 1.0)
-        if box is None:
-            return
-        x0, y0, x1, y1 = box
         s = self.options.supersample
         # Mip level: texel about the size of a sub-pixel footprint (geometric mean of its two axes).
         marker_T_cam = cam_T_marker.inverse()
         dist_m = float(np.linalg.norm(cam_T_marker.t))
         cos_view = max(1e-3, float(marker_T_cam.t[2]) / max(dist_m, 1e-9))
         footprint_m = dist_m / (self.f_px * s) / math.sqrt(cos_view)
-        cell_px = 2 ** math.floor(math.log2(max(1.0, cell_m / footprint_m)))
-        cell_px = int(min(cell_px, self.options.max_marker_cell_px))
-        tex = tex_info.get(marker.marker_id, cell_px)
+        level = math.floor(math.log2(max(1.0 / 16.0, cell_m / footprint_m)))
+        cell_px = float(2.0 ** min(level, math.log2(self.options.max_marker_cell_px)))
+        tex, per_cell, margin = tex_info.get(marker.marker_id, cell_px)
+        half_m = (0.5 * tex_info.total_cells + margin / per_cell) * cell_m
+        box = self._marker_bbox(cam_T_marker, half_m)
+        if box is None:
+            return
+        x0, y0, x1, y1 = box
         # Homography from the camera ray (x, y, 1) to texture coordinates (centre convention).
         R, tm = marker_T_cam.R, marker_T_cam.t
         plane = np.array([-tm[2] * R[0] + tm[0] * R[2], -tm[2] * R[1] + tm[1] * R[2], R[2]])
-        k = cell_px / cell_m
-        off = 0.5 * tex_info.total_cells * cell_px + _MARKER_MARGIN - 0.5
+        k = per_cell / cell_m
+        off = 0.5 * tex_info.total_cells * per_cell + margin - 0.5
         A = np.array([[k, 0.0, off], [0.0, -k, off], [0.0, 0.0, 1.0]])
         Hm = -(A @ plane)  # sign: the denominator is positive for rays hitting the front of the plane
         rays = self._ss_xy[s * y0 : s * y1, s * x0 : s * x1]
