@@ -311,3 +311,40 @@ def test_video_receiver_ignores_other_senders_and_reports_thread_failure() -> No
             rx.wait_frame(timeout_s=3.0)
     finally:
         rx.close()
+
+
+def test_full_queue_drops_oldest_and_the_decoder_resumes_only_at_a_keyframe(tello_video: Path) -> None:
+    packets = read_lp32(tello_video / "test_packets.lp32")
+    completes: list[int] = []  # index of the datagram that completes each unit
+    r = H264Reassembler()
+    for i, p in enumerate(packets):
+        completes += [i] * len(r.feed(p, i))
+    port = free_udp_port()
+    rx = VideoReceiver("127.0.0.1", ("127.0.0.1", port), queue_size=2)
+    entered, gate = threading.Event(), threading.Event()
+    real_decode = rx._decoder.decode
+
+    def held_decode(unit: AccessUnit) -> list[VideoFrame]:
+        entered.set()
+        gate.wait(10.0)  # hold the decode thread: the receiver must keep going on its own
+        return real_decode(unit)
+
+    rx._decoder.decode = held_decode  # type: ignore[method-assign]
+    try:
+        send_paced(packets[: completes[0] + 1], ("127.0.0.1", port))
+        assert entered.wait(5.0)  # unit 0 (the keyframe) is being decoded
+        send_paced(packets[completes[0] + 1 : completes[9] + 1], ("127.0.0.1", port))
+        deadline = time.monotonic() + 5.0
+        while rx.stats().reassembler.units < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rx.stats().queue_dropped == 7  # units 1..7 pushed out by 8 and 9 (queue of 2)
+        gate.set()
+        while rx.stats().decoder.units < 3 and time.monotonic() < deadline + 5.0:
+            time.sleep(0.01)
+        st = rx.stats()
+        rx.check()
+    finally:
+        gate.set()
+        rx.close()
+    assert st.decoder.pictures == 1  # the keyframe
+    assert st.decoder.dropped_until_keyframe == 2  # 8 and 9 follow a hole: not decoded
