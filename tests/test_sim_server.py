@@ -148,7 +148,8 @@ def test_only_loopback_and_port_in_use_are_config_errors() -> None:
 def test_video_is_h264_in_1460_byte_packets_with_the_markers_in_it() -> None:
     cmd, video = udp(6.0), udp(3.0)
     cfg = SimConfig(address="127.0.0.2", cmd_port=0, state_port=9, video_port=video.getsockname()[1],
-                    keyframe_interval=10, time_scale=4.0)  # frames the renderer cannot make in time are skipped
+                    keyframe_interval=10, time_scale=4.0,  # frames the renderer cannot make in time are skipped
+                    video_latency_s=4.0)  # 4 simulated seconds: 1 s of wall time
     with SimServer(COURSE, CAMERA, cfg) as sim:
         assert sim.wait_video_ready(30.0)
         dest = ("127.0.0.2", sim.cmd_port)
@@ -160,6 +161,8 @@ def test_video_is_h264_in_1460_byte_packets_with_the_markers_in_it() -> None:
         t0 = time.monotonic()
         while len(frames) < 4 and time.monotonic() - t0 < 15.0:
             data, src = video.recvfrom(2048)
+            if not sizes:
+                assert time.monotonic() - t0 > 0.95  # the configured latency
             assert src[0] == "127.0.0.2"
             sizes.append(len(data))
             for packet in codec.parse(data):
