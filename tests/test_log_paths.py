@@ -27,7 +27,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize(
     ("name", "min_one", "min_two"),
-    [("thesis2", 0.97, 0.7), ("loop16", 0.97, 0.75), ("corridor30", 0.97, 0.55), ("walls", 0.95, 0.9)],
+    [
+        ("thesis1", 0.97, 0.65),
+        ("thesis2", 0.97, 0.7),
+        ("loop16", 0.97, 0.75),
+        ("corridor30", 0.97, 0.55),
+        ("walls", 0.95, 0.9),
+    ],
 )
 def test_example_path_keeps_markers_in_view(name: str, min_one: float, min_two: float) -> None:
     course = load_course(REPO / f"config/courses/{name}.yaml")

@@ -260,7 +260,7 @@ def configure_sim_record(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="log file to write")
     p.add_argument("--seed", type=int, default=0, help="seed of wobble, sensor and image noise")
     p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
-    p.add_argument("--sdk", choices=("1.3", "2.0"), default="2.0", help="SDK version of the state packets")
+    p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version of the state packets")
     p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
     p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
     p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
