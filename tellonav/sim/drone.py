@@ -171,7 +171,7 @@ class SimTello:
             self._now_ns += h
             dt = h * 1e-9
             self._powered_s += dt
-            if self.physics.state().motors_on:
+            if self.physics.motors_on:
                 self._motor_s += dt
                 self._battery -= 100.0 / (c.flight_minutes * 60.0) * dt
             else:

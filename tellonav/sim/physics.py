@@ -213,6 +213,10 @@ class FlightPhysics:
         return self._t_ns
 
     @property
+    def motors_on(self) -> bool:
+        return self._mode not in (FlightMode.LANDED, FlightMode.FALLING)
+
+    @property
     def action_done(self) -> bool:
         return self._action_done
 
@@ -452,7 +456,7 @@ class FlightPhysics:
             pitch_rad=float(pitch),
             yaw_rad=float(yaw),
             height_above_floor_m=float(pos[2] - self.room.floor_z_m),
-            motors_on=self._mode not in (FlightMode.LANDED, FlightMode.FALLING),
+            motors_on=self.motors_on,
         )
 
 

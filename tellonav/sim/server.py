@@ -223,8 +223,8 @@ class SimServer:
                 replies = self.drone.advance(now)
                 sdk_mode = self.drone.sdk_mode
                 state_text = self.drone.state_text(now) if sdk_mode and now >= next_state else None
-                self._truth = self.drone.ground_truth()
                 self._body = self.drone.body
+                self._truth = GroundTruth(self.drone.stamp_ns, self._body.world_T_body)
                 self._streaming = self.drone.streaming
                 ports = self.drone.requested_ports
             client = self._client
