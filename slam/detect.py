@@ -8,14 +8,16 @@ partly visible marker gives a poor pose), and solves BOTH IPPE solutions of each
 Corners are distorted pixels, OpenCV order TL, TR, BR, BL of the printed marker; ``cam_T_marker`` maps
 points of the marker frame (metres, z out of its face) into the optical camera frame.
 
-Optional edge refinement (``DetectorConfig.edge_refine``): ArUco's corners are biased toward the marker
-centre (ECOSYSTEM-NOTES). Each of the four outer border edges is re-fitted as a straight line (in
-undistorted normalised coordinates) through sub-pixel intensity edge locations sampled across the edge
-in the distorted image, and the corners become the intersections of adjacent lines.
+Edge refinement (``DetectorConfig.edge_refine``, on by default): ArUco's corners are biased toward the
+marker centre (ECOSYSTEM-NOTES), which makes maps 1-3.5 % too large. Each of the four outer border edges
+is re-fitted as a straight line (in undistorted normalised coordinates) through sub-pixel intensity edge
+locations sampled across the edge in the distorted image, and the corners become the intersections of
+adjacent lines. All edges of all markers of a frame are refined at once (``refine_corners_by_edges_batch``).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -38,7 +40,16 @@ REFINE_METHODS = {
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """What to detect. Sizes in metres (outer black border side); ``border_fraction`` of width/height."""
+    """What to detect and how. Sizes in metres (outer black border side); ``border_fraction`` of width/height.
+
+    ``corner_refinement`` stays SUBPIX under the edge refinement: it costs ~0.15 ms a frame, and on the
+    real ChArUco photos (27 px markers, where ArUco's unrefined corners are up to 2 px off) edge
+    refinement from unrefined corners put the worst marker pair 8 mm off against 3 mm from SUBPIX
+    corners. The thresholding and sampling settings were chosen
+    on simulator renders and the real photos (``benchmarks/bench_slam_speed.py``, the detect tests):
+    adaptive threshold windows 5 and 9 px (two passes instead of OpenCV's three, 3-23 px) and 3 px per
+    cell with a 20 % ignored margin find as many markers or more at about a third of the time.
+    """
 
     dictionary: str = "DICT_7X7_100"
     marker_size_m: float = 0.0957
@@ -46,7 +57,10 @@ class DetectorConfig:
     border_fraction: float = 0.02
     corner_refinement: str = "SUBPIX"
     ignore_ids: frozenset[int] = frozenset()
-    edge_refine: bool = False
+    edge_refine: bool = True
+    threshold_windows_px: tuple[int, ...] = (5, 9)  # odd adaptive-threshold window sizes, evenly spaced
+    pixels_per_cell: int = 3  # ArUco samples each cell on a grid this size when reading the bits
+    ignored_margin_per_cell: float = 0.2  # ... ignoring this fraction of the cell at its rim
 
     def __post_init__(self) -> None:
         check_dictionary(self.dictionary)
@@ -56,6 +70,13 @@ class DetectorConfig:
             raise ConfigError("marker sizes must be > 0 m")
         if not 0.0 <= self.border_fraction < 0.5:
             raise ConfigError(f"border_fraction must be in [0, 0.5), got {self.border_fraction}")
+        wins = tuple(int(x) for x in self.threshold_windows_px)
+        steps = {b - a for a, b in itertools.pairwise(wins)}
+        if not wins or any(x < 3 or x % 2 == 0 for x in wins) or len(steps) > 1 or min(steps, default=1) <= 0:
+            raise ConfigError(f"threshold_windows_px must be odd sizes >= 3, increasing evenly, got {wins}")
+        if self.pixels_per_cell < 1 or not 0.0 <= self.ignored_margin_per_cell < 0.5:
+            raise ConfigError("pixels_per_cell must be >= 1 and ignored_margin_per_cell in [0, 0.5)")
+        object.__setattr__(self, "threshold_windows_px", wins)
         object.__setattr__(self, "ignore_ids", frozenset(int(i) for i in self.ignore_ids))
         object.__setattr__(self, "sizes_m", dict(self.sizes_m))
 
@@ -289,8 +310,15 @@ class MarkerDetector:
 
     def __init__(self, config: DetectorConfig | None = None) -> None:
         self.config = config or DetectorConfig()
+        cfg = self.config
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = REFINE_METHODS[self.config.corner_refinement]
+        params.cornerRefinementMethod = REFINE_METHODS[cfg.corner_refinement]
+        wins = cfg.threshold_windows_px
+        params.adaptiveThreshWinSizeMin = wins[0]
+        params.adaptiveThreshWinSizeMax = wins[-1]
+        params.adaptiveThreshWinSizeStep = wins[1] - wins[0] if len(wins) > 1 else 10
+        params.perspectiveRemovePixelPerCell = cfg.pixels_per_cell
+        params.perspectiveRemoveIgnoredMarginPerCell = cfg.ignored_margin_per_cell
         dictionary = aruco_dictionary(self.config.dictionary)
         self._detector = cv2.aruco.ArucoDetector(dictionary, params)
         self._edge = EdgeRefineConfig(cells=int(dictionary.markerSize) + 2)
