@@ -22,6 +22,7 @@ from __future__ import annotations
 import copy
 import math
 import statistics
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -250,40 +251,63 @@ class _RoomAtlas:
         self.density = rho / self.level_scale
 
 
-class _MarkerTextures:
-    """(ink, alpha) textures of one dictionary's markers, made on first use per (id, cell_px).
+def _texels_per_cell(cell_px: float) -> tuple[int, float]:
+    """(texels per cell, low-pass sigma in texels) of a texture meant for ``cell_px`` samples per cell.
 
-    ``cell_px`` texels per marker cell. From 1 up they are exact, cell-aligned and binary; below 1 (cells
-    smaller than the sample footprint) a 2-texel-per-cell texture is low-pass filtered to the footprint,
-    so minified markers keep their mean ink instead of aliasing. The ink channel is premultiplied by alpha.
+    From 4 samples a cell the texture is binary and cell-aligned (bilinear filtering suffices); below, a
+    2-texel-per-cell texture is low-pass filtered to the sample footprint (up to 1 / cell_px cells) so that
+    minified markers keep their mean ink instead of aliasing. The gaussian width was tuned on the
+    ink-conservation test in tests/test_render_geometry.py.
+    """
+    if cell_px > 2.0:
+        return int(cell_px), 0.0
+    return 2, _MINIFY_SIGMA * 2.0 / cell_px
+
+
+class _MarkerTextures:
+    """(ink, alpha) textures of one dictionary's markers, made on first use per (id, cells_px_x, cells_px_y).
+
+    Rip-mapped: the texel density is chosen separately along the marker's x and y axes, so a marker seen
+    at a grazing angle stays sharp along the axis that is not foreshortened. The ink channel is
+    premultiplied by alpha (0 outside the print). Least recently used textures are dropped past a budget.
     """
 
-    def __init__(self, dictionary: str, quiet_zone_cells: int) -> None:
+    def __init__(self, dictionary: str, quiet_zone_cells: int, budget_bytes: int = 256 << 20) -> None:
         self.dictionary = dictionary
         self.quiet = quiet_zone_cells
         self.cells = aruco_dictionary(dictionary).markerSize + 2  # marker proper incl. its black border
         self.total_cells = self.cells + 2 * quiet_zone_cells
-        self._cache: dict[tuple[int, float], tuple[np.ndarray, int, int]] = {}
+        self.budget_bytes = budget_bytes
+        self._cache: OrderedDict[tuple[int, float, float], tuple[np.ndarray, tuple[int, int], tuple[int, int]]]
+        self._cache = OrderedDict()
+        self._bytes = 0
 
-    def get(self, marker_id: int, cell_px: float) -> tuple[np.ndarray, int, int]:
-        """(texture (h, w, 2) uint8, texels per cell, margin texels) for the wanted texel density."""
-        key = (marker_id, cell_px)
+    def get(self, marker_id: int, cell_px_x: float, cell_px_y: float):
+        """(texture (h, w, 2) uint8, texels per cell (x, y), margin texels (x, y))."""
+        key = (marker_id, cell_px_x, cell_px_y)
         hit = self._cache.get(key)
-        if hit is None:
-            per_cell = max(2, int(cell_px))
-            # Low-pass to the sample footprint (up to 1 / cell_px cells); from 4 texels a cell the bilinear
-            # tent suffices. The gaussian width was tuned on the ink-conservation test (tests/test_render_*).
-            sigma = _MINIFY_SIGMA * per_cell / cell_px if cell_px <= 2.0 else 0.0
-            margin = _MARKER_MARGIN + math.ceil(3 * sigma)
-            img = marker_image(self.dictionary, marker_id, self.total_cells * per_cell, self.quiet)
-            ink = _INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)
-            tex = np.zeros((ink.shape[0] + 2 * margin, ink.shape[1] + 2 * margin, 2), np.float32)
-            tex[margin:-margin, margin:-margin, 0] = ink
-            tex[margin:-margin, margin:-margin, 1] = 255.0
-            if sigma > 0:
-                tex = cv2.GaussianBlur(tex, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-            hit = (np.clip(tex + 0.5, 0, 255).astype(np.uint8), per_cell, margin)
-            self._cache[key] = hit
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        (px, sx), (py, sy) = _texels_per_cell(cell_px_x), _texels_per_cell(cell_px_y)
+        n = self.total_cells
+        img = marker_image(self.dictionary, marker_id, n * max(px, py), self.quiet)
+        if px != py:  # exact: power-of-two ratios keep the cells aligned
+            img = cv2.resize(img, (n * px, n * py), interpolation=cv2.INTER_AREA)
+        mx, my = _MARKER_MARGIN + math.ceil(3 * sx), _MARKER_MARGIN + math.ceil(3 * sy)
+        tex = np.zeros((img.shape[0] + 2 * my, img.shape[1] + 2 * mx, 2), np.float32)
+        tex[my:-my, mx:-mx, 0] = _INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)
+        tex[my:-my, mx:-mx, 1] = 255.0
+        if sx > 0 or sy > 0:
+            kx = cv2.getGaussianKernel(2 * math.ceil(3 * sx) + 1, sx) if sx > 0 else np.ones((1, 1))
+            ky = cv2.getGaussianKernel(2 * math.ceil(3 * sy) + 1, sy) if sy > 0 else np.ones((1, 1))
+            tex = cv2.sepFilter2D(tex, -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
+        hit = (np.clip(tex + 0.5, 0, 255).astype(np.uint8), (px, py), (mx, my))
+        self._cache[key] = hit
+        self._bytes += hit[0].nbytes
+        while self._bytes > self.budget_bytes and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._bytes -= old[0].nbytes
         return hit
 
 
@@ -444,6 +468,27 @@ class Renderer:
         found.sort(key=lambda e: -e[0])
         return [(m, T) for _, m, T in found]
 
+    def _marker_levels(self, P: np.ndarray, cam_T_marker: Transform, cell_m: float) -> tuple[float, float]:
+        """Samples per marker cell along the marker's x and y (powers of two, 1/16 .. max_marker_cell_px).
+
+        From the extent, along each marker axis, of one sub-pixel sample's footprint at the marker's centre
+        (or at the point nearest the optical axis when the centre is behind the camera).
+        """
+        c = cam_T_marker.t
+        r = np.array([c[0] / c[2], c[1] / c[2], 1.0]) if c[2] > _NEAR_M else np.array([0.0, 0.0, 1.0])
+        w = float(P[2] @ r)
+        s = self.options.supersample
+        top = math.log2(self.options.max_marker_cell_px)
+        out = []
+        for row in (0, 1):
+            val = float(P[row] @ r) / w
+            dx = (P[row, 0] - val * P[2, 0]) / w
+            dy = (P[row, 1] - val * P[2, 1]) / w
+            extent_m = (abs(dx) / self.camera.fx + abs(dy) / self.camera.fy) / s
+            level = math.floor(math.log2(max(1.0 / 16.0, cell_m / max(extent_m, 1e-12))))
+            out.append(float(2.0 ** min(level, top)))
+        return out[0], out[1]
+
     def _marker_bbox(self, cam_T_marker: Transform, half_m: float) -> tuple[int, int, int, int] | None:
         """Pixel box (x0, y0, x1, y1), exclusive ends, holding the marker's projection; None if unseen."""
         corners = np.array([[-half_m, half_m, 0], [half_m, half_m, 0], [half_m, -half_m, 0], [-half_m, -half_m, 0]])
@@ -481,26 +526,24 @@ class Renderer:
         tex_info = self._markers
         cell_m = marker.size_m / tex_info.cells
         s = self.options.supersample
-        # Mip level: texel about the size of a sub-pixel footprint (geometric mean of its two axes).
         marker_T_cam = cam_T_marker.inverse()
-        dist_m = float(np.linalg.norm(cam_T_marker.t))
-        cos_view = max(1e-3, float(marker_T_cam.t[2]) / max(dist_m, 1e-9))
-        footprint_m = dist_m / (self.f_px * s) / math.sqrt(cos_view)
-        level = math.floor(math.log2(max(1.0 / 16.0, cell_m / footprint_m)))
-        cell_px = float(2.0 ** min(level, math.log2(self.options.max_marker_cell_px)))
-        tex, per_cell, margin = tex_info.get(marker.marker_id, cell_px)
-        half_m = (0.5 * tex_info.total_cells + margin / per_cell) * cell_m
+        # Plane map: the ray (x, y, 1) in the camera hits the marker plane at (X, Y) ~ P (x, y, 1), metres.
+        R, tm = marker_T_cam.R, marker_T_cam.t
+        P = np.array([-tm[2] * R[0] + tm[0] * R[2], -tm[2] * R[1] + tm[1] * R[2], R[2]])
+        cell_px = self._marker_levels(P, cam_T_marker, cell_m)
+        tex, (kx, ky), (mx, my) = tex_info.get(marker.marker_id, *cell_px)
+        half_m = (0.5 * tex_info.total_cells + max(mx / kx, my / ky)) * cell_m
         box = self._marker_bbox(cam_T_marker, half_m)
         if box is None:
             return
         x0, y0, x1, y1 = box
-        # Homography from the camera ray (x, y, 1) to texture coordinates (centre convention).
-        R, tm = marker_T_cam.R, marker_T_cam.t
-        plane = np.array([-tm[2] * R[0] + tm[0] * R[2], -tm[2] * R[1] + tm[1] * R[2], R[2]])
-        k = per_cell / cell_m
-        off = 0.5 * tex_info.total_cells * per_cell + margin - 0.5
-        A = np.array([[k, 0.0, off], [0.0, -k, off], [0.0, 0.0, 1.0]])
-        Hm = -(A @ plane)  # sign: the denominator is positive for rays hitting the front of the plane
+        # Homography from the camera ray to texture coordinates (texel centres at integers).
+        A = np.array([
+            [kx / cell_m, 0.0, 0.5 * tex_info.total_cells * kx + mx - 0.5],
+            [0.0, -ky / cell_m, 0.5 * tex_info.total_cells * ky + my - 0.5],
+            [0.0, 0.0, 1.0],
+        ])
+        Hm = -(A @ P)  # sign: the denominator is positive for rays hitting the front of the plane
         rays = self._ss_xy[s * y0 : s * y1, s * x0 : s * x1]
         # The denominator is linear in the ray, so its minimum over the patch lies on the patch's rim.
         rim = np.concatenate([rays[0], rays[-1], rays[:, 0], rays[:, -1]])
