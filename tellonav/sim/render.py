@@ -118,6 +118,13 @@ def distort_normalised(camera: CameraModel, x: np.ndarray, y: np.ndarray) -> tup
 # Procedural room textures (built once per renderer from a seeded generator).
 
 
+def _texture_size(w_m: float, h_m: float, rho: float) -> tuple[int, int]:
+    """(rows, cols) covering w_m x h_m at rho texels/m, rounded up so that every mip level halves exactly
+    (the texture may reach past the face; the face starts at texel 0)."""
+    q = 2 ** (_ROOM_LEVELS - 1)
+    return q * max(1, math.ceil(h_m * rho / q)), q * max(1, math.ceil(w_m * rho / q))
+
+
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np.ndarray:
     """Zero-mean, unit-ish noise with features about ``cell`` texels wide (float32)."""
     h, w = shape
@@ -128,7 +135,7 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float)
 
 def _floor_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
     """Laminate planks along x (0.19 m x 1.2 m, staggered), wood grain and seams. BGR uint8."""
-    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    h, w = _texture_size(w_m, h_m, rho)
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     ys /= rho
     xs /= rho
@@ -154,11 +161,11 @@ def _floor_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float)
 
 def _wall_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
     """Painted wall (rows from the ceiling down) with a skirting board at the floor. BGR uint8."""
-    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    h, w = _texture_size(w_m, h_m, rho)
     mottle = _smooth_noise(rng, (h, w), 0.4 * rho) * 6.0 + _smooth_noise(rng, (h, w), 3.0) * 2.5
     base = np.array([196.0, 204.0, 210.0], np.float32)
     img = base[None, None, :] + mottle[..., None]
-    z_from_floor = (h - 0.5 - np.arange(h, dtype=np.float32)) / rho
+    z_from_floor = h_m - (np.arange(h, dtype=np.float32) + 0.5) / rho
     skirting = z_from_floor < 0.08
     img[skirting] = np.array([232.0, 235.0, 236.0], np.float32)
     img[(z_from_floor >= 0.08) & (z_from_floor < 0.09)] *= 0.7
@@ -167,7 +174,7 @@ def _wall_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) 
 
 def _ceiling_texture(rng: np.random.Generator, w_m: float, h_m: float, rho: float) -> np.ndarray:
     """Suspended ceiling tiles (0.6 m grid). BGR uint8."""
-    h, w = max(4, round(h_m * rho)), max(4, round(w_m * rho))
+    h, w = _texture_size(w_m, h_m, rho)
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     grid = (np.abs(ys / rho / 0.6 - np.round(ys / rho / 0.6)) < 0.012) | (
         np.abs(xs / rho / 0.6 - np.round(xs / rho / 0.6)) < 0.012
@@ -219,8 +226,7 @@ class _RoomAtlas:
             level = tex
             for lev in range(_ROOM_LEVELS):
                 tiles.append((f, lev, cv2.copyMakeBorder(level, *(4 * [_TILE_PAD]), cv2.BORDER_REPLICATE)))
-                nh, nw = max(1, level.shape[0] // 2), max(1, level.shape[1] // 2)
-                level = cv2.resize(level, (nw, nh), interpolation=cv2.INTER_AREA)
+                level = cv2.resize(level, (level.shape[1] // 2, level.shape[0] // 2), interpolation=cv2.INTER_AREA)
         # Shelf packing, tallest first.
         width = max(2048, max(t[2].shape[1] for t in tiles))
         order = sorted(range(len(tiles)), key=lambda i: -tiles[i][2].shape[0])
@@ -238,7 +244,7 @@ class _RoomAtlas:
             # Texel coordinates of the level, relative to the atlas (centre convention).
             self.offset[f, lev] = (x + _TILE_PAD, y + _TILE_PAD)
             self.tile_size[f, lev] = (tw - 2 * _TILE_PAD, th - 2 * _TILE_PAD)
-            self.level_scale[f, lev] = textures[f].shape[1] / max(1, tw - 2 * _TILE_PAD)
+            self.level_scale[f, lev] = 2.0**lev
             x += tw
             shelf_h = max(shelf_h, th)
         self.image = np.zeros((y + shelf_h, width, 3), np.uint8)
@@ -405,20 +411,28 @@ class Renderer:
         g = t * t
         g *= self._bg_norm
         g *= cv2.LUT(code, tabs[6]).reshape(-1)
-        for j in range(_ROOM_LEVELS - 1):
-            code += (g > float(2**j)).view(np.uint8) << 5
-        lut = lambda k: cv2.LUT(code, tabs[k]).reshape(-1)  # noqa: E731
-        u = lut(1) * dx
-        u += lut(2) * dy
-        u *= t
-        u += lut(0)
-        v = lut(4) * dy
-        v += lut(5) * dz
-        v *= t
-        v += lut(3)
+        # Trilinear: blend the two mip levels around log2(footprint) so level changes leave no seams.
+        lf = np.log2(np.maximum(g, 1.0, out=g), out=g)
+        np.minimum(lf, _ROOM_LEVELS - 1.0, out=lf)
+        lev0 = np.minimum(lf, _ROOM_LEVELS - 2.0).astype(np.uint8)
+        frac = lf - lev0
+        code |= lev0 << 5
         shape = self._bg_shape
-        bg = cv2.remap(self._atlas.image, u.reshape(shape), v.reshape(shape), cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
+        samples = []
+        for code_l in (code, code + 32):
+            lut = lambda k, cl=code_l: cv2.LUT(cl, tabs[k]).reshape(-1)  # noqa: E731
+            u = lut(1) * dx
+            u += lut(2) * dy
+            u *= t
+            u += lut(0)
+            v = lut(4) * dy
+            v += lut(5) * dz
+            v *= t
+            v += lut(3)
+            samples.append(cv2.remap(self._atlas.image, u.reshape(shape), v.reshape(shape), cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE))
+        frac = frac.reshape(shape)
+        bg = cv2.blendLinear(samples[0], samples[1], 1.0 - frac, frac)
         if self.options.background_scale != 1:
             bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
         return bg
