@@ -9,12 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
-from tellonav.camera import load_camera
+from tellonav.camera import CameraModel, load_camera
 from tellonav.course import Course, CourseMarker, Room
 from tellonav.errors import ConfigError
 from tellonav.geometry import Transform, rot_x, rot_y, rot_z
 from tellonav.markers import marker_corners, marker_image
-from tellonav.sim.render import Renderer, RenderOptions, distort_normalised, pixel_rays
+from tellonav.sim.render import Renderer, RenderOptions, pixel_rays
 
 REPO = Path(__file__).resolve().parents[1]
 MARKER_ID = 7
@@ -67,9 +67,6 @@ def test_pixel_rays_reproject_onto_their_pixels(camera):
     U, V = np.meshgrid(us, vs)
     err = np.hypot(px[..., 0] - U, px[..., 1] - V)
     assert err.max() < 1e-3  # image corners included, where distortion is largest
-    # Our own distortion formula (used for bounding boxes) is OpenCV's.
-    du, dv = distort_normalised(camera, x, y)
-    assert np.abs(du - U).max() < 1e-3 and np.abs(dv - V).max() < 1e-3
 
 
 def test_output_is_bgr_at_camera_size(renderer, camera):
@@ -247,3 +244,16 @@ def test_bad_options_are_config_errors():
         RenderOptions(noise_sigma=-1.0)
     with pytest.raises(ConfigError):
         RenderOptions(max_marker_cell_px=48)
+
+
+def test_other_camera_odd_size_and_strong_distortion():
+    """Any OpenCV camera works: an odd image size (room drawn at full resolution) and a rational model."""
+    cam = CameraModel(500.0, 502.0, 320.3, 240.7, (0.12, -0.25, 0.001, -0.002, 0.05, 0.01, 0.0, 0.0), 641, 481)
+    r = Renderer(one_marker_course(), cam, RenderOptions(noise_sigma=0.0, room_texture_budget=300_000))
+    cam_T_marker = Transform(FACING @ rot_z(math.radians(8.0)), [-0.12, 0.08, 0.5])
+    img = r.render(world_T_cam_for(cam_T_marker))
+    assert img.shape == (481, 641, 3)
+    corners, ids, _ = detector().detectMarkers(img)
+    assert ids is not None and list(np.ravel(ids)) == [MARKER_ID]
+    true = cam.project(cam_T_marker.apply(marker_corners(SIZE_M)))
+    assert np.linalg.norm(corners[0].reshape(4, 2) - true, axis=1).mean() < 0.4

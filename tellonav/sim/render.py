@@ -103,17 +103,6 @@ def pixel_rays(camera: CameraModel, us: np.ndarray, vs: np.ndarray) -> tuple[np.
     return und[..., 0], und[..., 1]
 
 
-def distort_normalised(camera: CameraModel, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels of normalised points (x, y) = (X/Z, Y/Z): OpenCV's model (plumb-bob or rational)."""
-    d = list(camera.dist) + [0.0] * (8 - len(camera.dist))
-    k1, k2, p1, p2, k3, k4, k5, k6 = d[:8]
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return camera.fx * xd + camera.cx, camera.fy * yd + camera.cy
-
-
 # --------------------------------------------------------------------------------------------------
 # Procedural room textures (built once per renderer from a seeded generator).
 
@@ -336,9 +325,9 @@ class Renderer:
         x, y = pixel_rays(camera, us, vs)
         self._ss_xy = np.stack([x, y], axis=2).astype(np.float32)  # (sH, sW, 2)
         # Background rays at the centres of blocks of b x b pixels.
-        b = o.background_scale
-        if w % b or h % b:
-            raise ConfigError(f"image size {w}x{h} is not a multiple of background_scale {b}")
+        # An image size that the scale does not divide gets a full-resolution room instead.
+        b = o.background_scale if w % o.background_scale == 0 and h % o.background_scale == 0 else 1
+        self._bg_scale = b
         bu = b * np.arange(w // b) + (b - 1) / 2.0
         bv = b * np.arange(h // b) + (b - 1) / 2.0
         bx, by = pixel_rays(camera, bu, bv)
@@ -433,7 +422,7 @@ class Renderer:
                                      borderMode=cv2.BORDER_REPLICATE))
         frac = frac.reshape(shape)
         bg = cv2.blendLinear(samples[0], samples[1], 1.0 - frac, frac)
-        if self.options.background_scale != 1:
+        if self._bg_scale != 1:
             bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
         return bg
 
@@ -466,7 +455,7 @@ class Renderer:
         tab[4] = np.where(floorish, dens * f_vs, 0.0)
         tab[5] = np.where(floorish, 0.0, dens * f_vs)
         dist = np.maximum(np.abs(f_value - c[f_axis.astype(int)]), 1e-6)
-        tab[6] = self.options.background_scale * a.rho / (self.f_px * dist)
+        tab[6] = self._bg_scale * a.rho / (self.f_px * dist)
         return tab.astype(np.float32)
 
     # ----------------------------------------------------------------------------------------------
@@ -526,7 +515,9 @@ class Renderer:
         nxt = np.roll(arr, -1, axis=0)
         s = np.linspace(0.0, 1.0, 9)[:, None, None]
         dense = (arr[None] * (1 - s) + nxt[None] * s).reshape(-1, 2)
-        u, v = distort_normalised(self.camera, dense[:, 0], dense[:, 1])
+        pts = np.concatenate([dense, np.ones((len(dense), 1))], axis=1)
+        px = self.camera.project(pts)  # OpenCV's own model, whatever its coefficients
+        u, v = px[:, 0], px[:, 1]
         bx0 = max(0, math.floor(u.min()) - 2)
         by0 = max(0, math.floor(v.min()) - 2)
         bx1 = min(self.camera.width, math.ceil(u.max()) + 3)
