@@ -142,6 +142,7 @@ def detections_from_corners(
 # unconverged inverse (OpenCV's default is 5 iterations) would bias strongly distorted lenses.
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
 _PROFILE_TAPS = 17  # samples per intensity profile across an edge
+_ZERO3 = np.zeros(3)
 _MIN_SIDE_PX = 12.0  # smaller markers keep ArUco's corners: too few pixels per cell for a profile
 
 
@@ -181,37 +182,41 @@ def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(n > 0, med, 0.0)
 
 
+_NEXT = np.array([1, 2, 3, 0])  # edge i runs from corner i to corner i+1
+_PREV = np.array([3, 0, 1, 2])  # corner i lies on edges i-1 and i
+_TAPS = np.linspace(-1.0, 1.0, _PROFILE_TAPS)
+# distance of each tap gap from the profile's centre: of several crossings, the nearest one wins
+_GAP_DIST = np.abs(np.arange(_PROFILE_TAPS - 1) - 0.5 * (_PROFILE_TAPS - 2))
+
+
 def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRefineConfig) -> np.ndarray:
-    """One refinement of corners ``c`` (m, 4, 2), profiles centred on the current edges; (m, 4, 2) px."""
+    """One refinement of corners ``c`` (m, 4, 2), profiles centred on the current edges; (m, 4, 2) px.
+
+    Written with few, whole-batch numpy operations: the per-call overhead, not the arithmetic, is the cost.
+    """
     m = c.shape[0]
-    nxt = np.roll(c, -1, axis=1)  # edge i runs from corner i to corner i+1
+    nxt = c[:, _NEXT]
     edge = nxt - c
-    length = np.sqrt(np.sum(edge * edge, axis=2))  # (m, 4)
+    length = np.sqrt(edge[..., 0] ** 2 + edge[..., 1] ** 2)  # (m, 4)
     side = length.mean(axis=1)
-    along = edge / np.maximum(length, 1e-9)[..., None]
-    normal = np.stack([-along[..., 1], along[..., 0]], axis=2)
-    centre = c.mean(axis=1, keepdims=True)
-    inward = np.sum(normal * (0.5 * (c + nxt) - centre), axis=2) < 0.0
-    normal[inward] *= -1.0  # every normal points outward, from the dark border to the bright quiet zone
+    normal = np.empty_like(edge)
+    normal[..., 0] = -edge[..., 1]
+    normal[..., 1] = edge[..., 0]
+    normal /= np.maximum(length, 1e-9)[..., None]
+    # every normal points outward, from the dark border to the bright quiet zone
+    flip = np.sum(normal * (nxt + c - 2.0 * c.mean(axis=1, keepdims=True)), axis=2) < 0.0
+    normal[flip] *= -1.0
     # half-width of a profile: about half a cell (stays inside the 1-cell border and quiet zone), >= 3 px
     reach = np.clip(0.5 * side / cfg.cells, 3.0, 8.0)  # (m,)
     s_lo, s_hi = cfg.samples_per_edge
     n_s = int(np.clip(length.max() / 2.0, s_lo, s_hi))
     s = np.linspace(0.1, 0.9, n_s)
-    taps = np.linspace(-1.0, 1.0, _PROFILE_TAPS)
     base = c[:, :, None, :] + s[None, None, :, None] * edge[:, :, None, :]  # (m, 4, S, 2)
-    offs = (reach[:, None] * taps[None, :]).astype(np.float32)  # (m, T)
-    nf = normal.astype(np.float32)
-    bf = base.astype(np.float32)
-    xs = bf[..., 0:1] + offs[:, None, None, :] * nf[:, :, None, None, 0]  # (m, 4, S, T)
-    ys = bf[..., 1:2] + offs[:, None, None, :] * nf[:, :, None, None, 1]
+    step = (normal * reach[:, None, None])[:, :, None, None, :]  # (m, 4, 1, 1, 2)
+    grid = (base[:, :, :, None, :] + _TAPS[None, None, None, :, None] * step).astype(np.float32)  # (m,4,S,T,2)
     rows = m * 4 * n_s
     prof = cv2.remap(
-        gray,
-        xs.reshape(rows, _PROFILE_TAPS),
-        ys.reshape(rows, _PROFILE_TAPS),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
+        gray, grid.reshape(rows, _PROFILE_TAPS, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     ).astype(np.float32)
     third = _PROFILE_TAPS // 3
     lo = prof[:, :third].mean(axis=1)
@@ -219,49 +224,55 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     half = 0.5 * (lo + hi)
     above = prof >= half[:, None]
     rising = ~above[:, :-1] & above[:, 1:]  # (rows, T-1): dark-to-bright crossings
-    # of several crossings (noise, a neighbouring structure) take the one nearest the current edge
-    dist = np.abs(np.arange(_PROFILE_TAPS - 1) - 0.5 * (_PROFILE_TAPS - 2))
-    j = np.argmin(np.where(rising, dist[None, :], np.inf), axis=1)
+    j = np.argmin(np.where(rising, _GAP_DIST, np.inf), axis=1)
     r_idx = np.arange(rows)
     ok = (hi - lo > cfg.min_contrast) & rising[r_idx, j]
     p0 = prof[r_idx, j]
     p1 = prof[r_idx, j + 1]
     frac = np.clip((half - p0) / np.where(p1 > p0, p1 - p0, 1.0), 0.0, 1.0)
-    o = (taps[j] + frac * (2.0 / (_PROFILE_TAPS - 1))) * np.repeat(reach, 4 * n_s)
-    pts = base.reshape(rows, 2) + o[:, None] * np.repeat(normal.reshape(-1, 2), n_s, axis=0)
-    und = _undistort(np.concatenate([pts, c.reshape(-1, 2)]), camera)
+    o = (_TAPS[j] + frac * (2.0 / (_PROFILE_TAPS - 1))).reshape(m, 4, n_s, 1)
+    pts = base + o * step[:, :, 0]  # (m, 4, S, 2)
+    und = _undistort(np.concatenate([pts.reshape(rows, 2), c.reshape(-1, 2)]), camera)
     und_c = und[rows:].reshape(m, 4, 2)
     und = und[:rows].reshape(m, 4, n_s, 2)
     ok = ok.reshape(m, 4, n_s)
-    f_px = 0.5 * (camera.fx + camera.fy)
-    for _ in range(2):  # fit, drop samples far off the line, refit
+    tol = 1.0 / (0.5 * (camera.fx + camera.fy))  # one pixel in normalised units
+    for it in range(2):  # fit, drop samples far off the line, refit
         w = ok.astype(np.float64)
-        wsum = np.maximum(ok.sum(axis=2), 1)[..., None]
-        mean = np.sum(und * w[..., None], axis=2) / wsum  # (m, 4, 2)
+        n_ok = np.maximum(w.sum(axis=2), 1.0)
+        mean = np.einsum("mes,mesk->mek", w, und) / n_ok[..., None]  # (m, 4, 2)
         dx = (und - mean[:, :, None, :]) * w[..., None]
-        sxx = np.sum(dx[..., 0] ** 2, axis=2)
-        syy = np.sum(dx[..., 1] ** 2, axis=2)
-        sxy = np.sum(dx[..., 0] * dx[..., 1], axis=2)
+        sxx = np.einsum("mes,mes->me", dx[..., 0], dx[..., 0])
+        syy = np.einsum("mes,mes->me", dx[..., 1], dx[..., 1])
+        sxy = np.einsum("mes,mes->me", dx[..., 0], dx[..., 1])
         theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the major axis (total least squares)
-        nrm = np.stack([-np.sin(theta), np.cos(theta)], axis=2)
-        off = np.sum(nrm * mean, axis=2)
-        resid_px = np.abs(np.sum(und * nrm[:, :, None, :], axis=3) - off[..., None]) * f_px
-        ok = ok & (resid_px < np.maximum(0.5, 3.0 * _masked_median(resid_px, ok))[..., None])
+        nx, ny = -np.sin(theta), np.cos(theta)
+        off = nx * mean[..., 0] + ny * mean[..., 1]
+        if it == 1:
+            break
+        resid = np.abs(und[..., 0] * nx[..., None] + und[..., 1] * ny[..., None] - off[..., None])
+        # residual scale from the minor-axis spread; keep at least half a pixel
+        rms = np.sqrt(np.maximum(0.5 * (sxx + syy - np.hypot(sxx - syy, 2.0 * sxy)), 0.0) / n_ok)
+        ok &= resid < np.maximum(0.5 * tol, 3.0 * rms)[..., None]
     # an edge with too few good samples keeps the line through its two current corners
-    d = np.roll(und_c, -1, axis=1) - und_c
-    chord_n = np.stack([-d[..., 1], d[..., 0]], axis=2) / np.maximum(np.linalg.norm(d, axis=2), 1e-12)[..., None]
-    good = (ok.sum(axis=2) >= max(4, int(np.ceil(cfg.min_valid_fraction * n_s))))[..., None]
-    nrm = np.where(good, nrm, chord_n)
-    off = np.where(good[..., 0], off, np.sum(chord_n * und_c, axis=2))
-    lines = np.concatenate([nrm, -off[..., None]], axis=2)  # homogeneous lines (m, 4, 3)
-    hom = np.cross(np.roll(lines, 1, axis=1), lines)  # corner i lies on edges i-1 and i
-    wz = hom[..., 2]
-    sane = np.abs(wz) > 1e-12
-    xy = hom[..., :2] / np.where(sane, wz, 1.0)[..., None]
-    pts3 = np.concatenate([xy.reshape(-1, 2), np.ones((m * 4, 1))], axis=1)
-    px, _ = cv2.projectPoints(pts3.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.D)
+    d = und_c[:, _NEXT] - und_c
+    dn = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-12)
+    good = ok.sum(axis=2) >= max(4, int(np.ceil(cfg.min_valid_fraction * n_s)))
+    nx = np.where(good, nx, -d[..., 1] / dn)
+    ny = np.where(good, ny, d[..., 0] / dn)
+    off = np.where(good, off, nx * und_c[..., 0] + ny * und_c[..., 1])
+    # corner i = intersection of lines i-1 and i (Cramer's rule)
+    ax, ay, ao = nx[:, _PREV], ny[:, _PREV], off[:, _PREV]
+    det = ax * ny - ay * nx
+    sane = np.abs(det) > 1e-12
+    det = np.where(sane, det, 1.0)
+    pts3 = np.empty((m * 4, 3))
+    pts3[:, 0] = ((ao * ny - ay * off) / det).ravel()
+    pts3[:, 1] = ((ax * off - ao * nx) / det).ravel()
+    pts3[:, 2] = 1.0
+    px, _ = cv2.projectPoints(pts3.reshape(-1, 1, 3), _ZERO3, _ZERO3, camera.K, camera.D)
     px = px.reshape(m, 4, 2)
-    return np.where((sane & np.all(np.isfinite(px), axis=2))[..., None], px, c)
+    return np.where((sane & np.isfinite(px).all(axis=2))[..., None], px, c)
 
 
 def refine_corners_by_edges_batch(
