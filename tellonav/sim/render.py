@@ -267,7 +267,7 @@ class _MarkerTextures:
     premultiplied by alpha (0 outside the print). Least recently used textures are dropped past a budget.
     """
 
-    def __init__(self, dictionary: str, quiet_zone_cells: int, budget_bytes: int = 256 << 20) -> None:
+    def __init__(self, dictionary: str, quiet_zone_cells: int, budget_bytes: int = 96 << 20) -> None:
         self.dictionary = dictionary
         self.quiet = quiet_zone_cells
         self.cells = aruco_dictionary(dictionary).markerSize + 2  # marker proper incl. its black border
@@ -276,6 +276,7 @@ class _MarkerTextures:
         self._cache: OrderedDict[tuple[int, float, float], tuple[np.ndarray, tuple[int, int], tuple[int, int]]]
         self._cache = OrderedDict()
         self._bytes = 0
+        self._grids: dict[int, np.ndarray] = {}
 
     def get(self, marker_id: int, cell_px_x: float, cell_px_y: float):
         """(texture (h, w, 2) uint8, texels per cell (x, y), margin texels (x, y))."""
@@ -286,18 +287,22 @@ class _MarkerTextures:
             return hit
         (px, sx), (py, sy) = _texels_per_cell(cell_px_x), _texels_per_cell(cell_px_y)
         n = self.total_cells
-        img = marker_image(self.dictionary, marker_id, n * max(px, py), self.quiet)
-        if px != py:  # exact: power-of-two ratios keep the cells aligned
-            img = cv2.resize(img, (n * px, n * py), interpolation=cv2.INTER_AREA)
+        grid = self._grids.get(marker_id)
+        if grid is None:  # one texel per cell, quiet zone included; ink and paper grey levels
+            printed = marker_image(self.dictionary, marker_id, n, self.quiet)
+            grid = np.where(printed > 127, round(_PAPER), round(_INK)).astype(np.uint8)
+            self._grids[marker_id] = grid
+        cells = cv2.resize(grid, (n * px, n * py), interpolation=cv2.INTER_NEAREST)  # exact: whole cells
         mx, my = _MARKER_MARGIN + math.ceil(3 * sx), _MARKER_MARGIN + math.ceil(3 * sy)
-        tex = np.zeros((img.shape[0] + 2 * my, img.shape[1] + 2 * mx, 2), np.float32)
-        tex[my:-my, mx:-mx, 0] = _INK + (_PAPER - _INK) / 255.0 * img.astype(np.float32)
-        tex[my:-my, mx:-mx, 1] = 255.0
+        tex = np.zeros((cells.shape[0] + 2 * my, cells.shape[1] + 2 * mx, 2), np.uint8)
+        tex[my:-my, mx:-mx, 0] = cells
+        tex[my:-my, mx:-mx, 1] = 255
         if sx > 0 or sy > 0:
             kx = cv2.getGaussianKernel(2 * math.ceil(3 * sx) + 1, sx) if sx > 0 else np.ones((1, 1))
             ky = cv2.getGaussianKernel(2 * math.ceil(3 * sy) + 1, sy) if sy > 0 else np.ones((1, 1))
-            tex = cv2.sepFilter2D(tex, -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
-        hit = (np.clip(tex + 0.5, 0, 255).astype(np.uint8), (px, py), (mx, my))
+            tex = cv2.sepFilter2D(tex.astype(np.float32), -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
+            tex = np.clip(tex + 0.5, 0, 255).astype(np.uint8)
+        hit = (tex, (px, py), (mx, my))
         self._cache[key] = hit
         self._bytes += hit[0].nbytes
         while self._bytes > self.budget_bytes and len(self._cache) > 1:
@@ -407,19 +412,25 @@ class Renderer:
         frac = lf - lev0
         code |= lev0 << 5
         shape = self._bg_shape
-        samples = []
-        for code_l in (code, code + 32):
-            lut = lambda k, cl=code_l: cv2.LUT(cl, tabs[k]).reshape(-1)  # noqa: E731
-            u = lut(1) * dx
-            u += lut(2) * dy
-            u *= t
-            u += lut(0)
-            v = lut(4) * dy
-            v += lut(5) * dz
-            v *= t
-            v += lut(3)
-            samples.append(cv2.remap(self._atlas.image, u.reshape(shape), v.reshape(shape), cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_REPLICATE))
+        lut = lambda k: cv2.LUT(code, tabs[k]).reshape(-1)  # noqa: E731
+        u = lut(1) * dx
+        u += lut(2) * dy
+        u *= t
+        u += lut(0)
+        v = lut(4) * dy
+        v += lut(5) * dz
+        v *= t
+        v += lut(3)
+        # The next level's texel coordinates are half of these, shifted to that level's tile.
+        u1 = u * 0.5
+        u1 += lut(7)
+        v1 = v * 0.5
+        v1 += lut(8)
+        atlas = self._atlas.image
+        samples = [
+            cv2.remap(atlas, uu.reshape(shape), vv.reshape(shape), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            for uu, vv in ((u, v), (u1, v1))
+        ]
         frac = frac.reshape(shape)
         bg = cv2.blendLinear(samples[0], samples[1], 1.0 - frac, frac)
         if self._bg_scale != 1:
@@ -427,10 +438,11 @@ class Renderer:
         return bg
 
     def _room_tables(self, c: np.ndarray) -> np.ndarray:
-        """Per pixel-code lookup tables (7, 256) float32 for camera position ``c`` (world, metres).
+        """Per pixel-code lookup tables (9, 256) float32 for camera position ``c`` (world, metres).
 
         Code bits 0-4: x wins, y wins, dx > 0, dy > 0, dz > 0; bits 5-7: mip level. Rows: u0, u per dx,
-        u per dy, v0, v per dy, v per dz (atlas texels, to multiply by t), footprint factor.
+        u per dy, v0, v per dy, v per dz (atlas texels, to multiply by t), footprint factor, and the
+        offsets taking half of a level's (u, v) to the next level's.
         """
         a = self._atlas
         k = np.arange(256)
@@ -447,7 +459,7 @@ class Renderer:
         cu = c[f_ua]
         floorish = f_axis == 2
         cv = np.where(floorish, c[1], c[2])
-        tab = np.zeros((7, 256))
+        tab = np.zeros((9, 256))
         tab[0] = dens * (cu - f_uo) - 0.5 + off[:, 0]
         tab[1] = np.where(f_ua == 0, dens, 0.0)
         tab[2] = np.where(f_ua == 1, dens, 0.0)
@@ -456,6 +468,10 @@ class Renderer:
         tab[5] = np.where(floorish, 0.0, dens * f_vs)
         dist = np.maximum(np.abs(f_value - c[f_axis.astype(int)]), 1e-6)
         tab[6] = self._bg_scale * a.rho / (self.f_px * dist)
+        # From level L's texel coordinates to level L+1's: u' = u / 2 + off(L+1) - off(L) / 2 - 1/4.
+        off1 = a.offset[face, np.minimum(level + 1, _ROOM_LEVELS - 1)]
+        tab[7] = off1[:, 0] - 0.5 * off[:, 0] - 0.25
+        tab[8] = off1[:, 1] - 0.5 * off[:, 1] - 0.25
         return tab.astype(np.float32)
 
     # ----------------------------------------------------------------------------------------------
