@@ -161,7 +161,7 @@ class EdgeRefineConfig:
     min_contrast: float = 20.0  # quiet zone minus ink below this: no edge in that profile
     samples_per_edge: tuple[int, int] = (8, 24)  # fewest, most samples along an edge (about 1 per 2 px)
     min_valid_fraction: float = 0.25  # an edge with fewer good samples keeps the previous line
-    repeat_shift_px: float = 0.6  # markers whose corners moved more than this get a second, re-centred pass
+    repeat_shift_px: float = 1.0  # markers whose corners moved more than this get a second, re-centred pass
 
     def __post_init__(self) -> None:
         if self.cells < 3 or not self.max_shift_px > 0 or not 0 < self.min_valid_fraction <= 1:
@@ -172,14 +172,6 @@ def _undistort(px: np.ndarray, camera: CameraModel) -> np.ndarray:
     return cv2.undistortPoints(
         px.reshape(-1, 1, 2).astype(np.float64), camera.K, camera.D, criteria=_UNDISTORT_CRITERIA
     ).reshape(-1, 2)
-
-
-def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Median over the last axis of the entries where ``mask``; 0 where none."""
-    v = np.sort(np.where(mask, values, np.inf), axis=-1)
-    n = mask.sum(axis=-1)
-    med = np.take_along_axis(v, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
-    return np.where(n > 0, med, 0.0)
 
 
 _NEXT = np.array([1, 2, 3, 0])  # edge i runs from corner i to corner i+1
@@ -311,9 +303,11 @@ def refine_corners_by_edges_batch(
     return out
 
 
-def refine_corners_by_edges(gray: np.ndarray, corners_px: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """One marker's corners (4, 2) refined by ``refine_corners_by_edges_batch`` (default tuning)."""
-    return refine_corners_by_edges_batch(gray, np.asarray(corners_px).reshape(1, 4, 2), camera)[0]
+def refine_corners_by_edges(
+    gray: np.ndarray, corners_px: np.ndarray, camera: CameraModel, config: EdgeRefineConfig | None = None
+) -> np.ndarray:
+    """One marker's corners (4, 2) refined by ``refine_corners_by_edges_batch``."""
+    return refine_corners_by_edges_batch(gray, np.asarray(corners_px).reshape(1, 4, 2), camera, config)[0]
 
 
 class MarkerDetector:
