@@ -46,6 +46,8 @@ _PAPER = 228.0
 _NEAR_M = 1e-3
 # Gaussian sigma, in sample footprints, of the low-pass applied to marker textures with few texels a cell.
 _MINIFY_SIGMA = 0.45
+# Markers whose cells are at least this many pixels wide are sampled with one ray per pixel.
+_ONE_RAY_CELL_PX = 10.0
 
 
 @dataclass(frozen=True)
@@ -329,6 +331,11 @@ class Renderer:
         vs = (np.arange(s * h) + 0.5) / s - 0.5
         x, y = pixel_rays(camera, us, vs)
         self._ss_xy = np.stack([x, y], axis=2).astype(np.float32)  # (sH, sW, 2)
+        # One ray per pixel for markers with big cells, where supersampling adds nothing measurable.
+        self._rays = {s: self._ss_xy}
+        if s > 1:
+            x1, y1 = pixel_rays(camera, np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            self._rays[1] = np.stack([x1, y1], axis=2).astype(np.float32)
         # Background rays at the centres of blocks of b x b pixels.
         # An image size that the scale does not divide gets a full-resolution room instead.
         b = o.background_scale if w % o.background_scale == 0 and h % o.background_scale == 0 else 1
@@ -487,26 +494,24 @@ class Renderer:
         found.sort(key=lambda e: -e[0])
         return [(m, T) for _, m, T in found]
 
-    def _marker_levels(self, P: np.ndarray, cam_T_marker: Transform, cell_m: float) -> tuple[float, float]:
-        """Samples per marker cell along the marker's x and y (powers of two, 1/16 .. max_marker_cell_px).
-
-        From the extent, along each marker axis, of one sub-pixel sample's footprint at the marker's centre
-        (or at the point nearest the optical axis when the centre is behind the camera).
-        """
+    def _marker_extents(self, P: np.ndarray, cam_T_marker: Transform) -> tuple[float, float]:
+        """Extent (metres) along the marker's x and y of one pixel's footprint on the marker, at its centre
+        (or where the optical axis meets its plane when the centre is behind the camera)."""
         c = cam_T_marker.t
         r = np.array([c[0] / c[2], c[1] / c[2], 1.0]) if c[2] > _NEAR_M else np.array([0.0, 0.0, 1.0])
         w = float(P[2] @ r)
-        s = self.options.supersample
-        top = math.log2(self.options.max_marker_cell_px)
         out = []
         for row in (0, 1):
             val = float(P[row] @ r) / w
             dx = (P[row, 0] - val * P[2, 0]) / w
             dy = (P[row, 1] - val * P[2, 1]) / w
-            extent_m = (abs(dx) / self.camera.fx + abs(dy) / self.camera.fy) / s
-            level = math.floor(math.log2(max(1.0 / 16.0, cell_m / max(extent_m, 1e-12))))
-            out.append(float(2.0 ** min(level, top)))
+            out.append(abs(dx) / self.camera.fx + abs(dy) / self.camera.fy)
         return out[0], out[1]
+
+    def _cell_samples(self, extent_m: float, cell_m: float, s: int) -> float:
+        """Samples per marker cell along one axis: a power of two, 1/16 .. max_marker_cell_px."""
+        level = math.floor(math.log2(max(1.0 / 16.0, cell_m * s / max(extent_m, 1e-12))))
+        return float(2.0 ** min(level, math.log2(self.options.max_marker_cell_px)))
 
     def _marker_bbox(self, cam_T_marker: Transform, half_m: float) -> tuple[int, int, int, int] | None:
         """Pixel box (x0, y0, x1, y1), exclusive ends, holding the marker's projection; None if unseen."""
@@ -546,12 +551,14 @@ class Renderer:
         """Paint one marker (facing the camera) over ``img`` in place, anti-aliased."""
         tex_info = self._markers
         cell_m = marker.size_m / tex_info.cells
-        s = self.options.supersample
         marker_T_cam = cam_T_marker.inverse()
         # Plane map: the ray (x, y, 1) in the camera hits the marker plane at (X, Y) ~ P (x, y, 1), metres.
         R, tm = marker_T_cam.R, marker_T_cam.t
         P = np.array([-tm[2] * R[0] + tm[0] * R[2], -tm[2] * R[1] + tm[1] * R[2], R[2]])
-        cell_px = self._marker_levels(P, cam_T_marker, cell_m)
+        ex, ey = self._marker_extents(P, cam_T_marker)
+        # Cells of 10 px and more: one ray per pixel is as exact (edges are then long straight ramps).
+        s = 1 if cell_m / max(ex, ey) >= _ONE_RAY_CELL_PX else self.options.supersample
+        cell_px = (self._cell_samples(ex, cell_m, s), self._cell_samples(ey, cell_m, s))
         tex, (kx, ky), (mx, my) = tex_info.get(marker.marker_id, *cell_px)
         half_m = (0.5 * tex_info.total_cells + max(mx / kx, my / ky)) * cell_m
         box = self._marker_bbox(cam_T_marker, half_m)
@@ -565,7 +572,7 @@ class Renderer:
             [0.0, 0.0, 1.0],
         ])
         Hm = -(A @ P)  # sign: the denominator is positive for rays hitting the front of the plane
-        rays = self._ss_xy[s * y0 : s * y1, s * x0 : s * x1]
+        rays = self._rays[s][s * y0 : s * y1, s * x0 : s * x1]
         # The denominator is linear in the ray, so its minimum over the patch lies on the patch's rim.
         rim = np.concatenate([rays[0], rays[-1], rays[:, 0], rays[:, -1]])
         if float((rim @ Hm[2, :2] + Hm[2, 2]).min()) > 1e-6:
