@@ -56,6 +56,18 @@ def path_poses(waypoints: list[tuple[float, float]], height_m: float, n: int, be
     return poses
 
 
+def markers_in_view(course, camera, world_T_cam: Transform) -> int:
+    """Markers whose centre is in front of the camera and projects inside the image."""
+    cam_T_world = world_T_cam.inverse()
+    centres = np.array([(cam_T_world * m.world_T_marker).t for m in course.markers])
+    front = centres[centres[:, 2] > 0.05]
+    if len(front) == 0:
+        return 0
+    px = camera.project(front)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < camera.width) & (px[:, 1] >= 0) & (px[:, 1] < camera.height)
+    return int(inside.sum())
+
+
 def run(name: str, course_file: str, poses: list[Transform], options: RenderOptions) -> None:
     camera = load_camera(REPO / "config" / "cameras" / "tello.yaml")
     course = load_course(REPO / "config" / "courses" / course_file)
@@ -66,7 +78,7 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
     rng = np.random.default_rng(1)
     params = cv2.aruco.DetectorParameters()
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_7X7_100), params)
-    render_ms, encode_ms, cpu_ms, seen, nbytes, npackets = [], [], [], [], 0, 0
+    render_ms, encode_ms, cpu_ms, seen, in_view, nbytes, npackets = [], [], [], [], [], 0, 0
     renderer.render(poses[0] * camera.body_T_cam, rng)  # warm-up: marker textures made on first use
     for i, world_T_body in enumerate(poses):
         c0 = time.thread_time()
@@ -84,6 +96,7 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
         if i % 10 == 0:
             _, ids, _ = detector.detectMarkers(img)
             seen.append(0 if ids is None else len(ids))
+            in_view.append(markers_in_view(course, camera, world_T_body * camera.body_T_cam))
         if i == len(poses) // 3:
             cv2.imwrite(f"/tmp/bench_sim_render_{name}.png", img)
     encoder.flush()
@@ -98,7 +111,8 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
     print(f"  CPU time of render+encode (this thread): median {np.median(c):6.2f} ms"
           f"  -> {1000.0 / np.median(c):5.1f} fps on one core (wall figures above include other load;"
           f" load average {os.getloadavg()[0]:.1f})")
-    print(f"  markers detected per frame: median {np.median(seen):.0f}, max {max(seen)};"
+    print(f"  markers in view (centre in the image): median {np.median(in_view):.0f}, max {max(in_view)};"
+          f" detected (ArUco, default parameters): median {np.median(seen):.0f}, max {max(seen)};"
           f" stream {nbytes * 8 / (len(poses) / 30.0) / 1e6:.2f} Mbit/s, {npackets / len(poses):.1f} packets/frame")
 
 
