@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tellonav.camera import load_camera
+from tellonav.camera import CameraModel, load_camera
 from tellonav.course import load_course
 from tellonav.geometry import Transform
 from tellonav.markers import marker_corners
@@ -67,3 +67,23 @@ def test_camera_leaving_the_room_still_renders(camera):
     outside = Transform.from_rpy(0.0, 0.0, math.radians(90.0), np.array([0.0, 0.3, 0.0])) * camera.body_T_cam
     img = r.render(outside)
     assert img.shape == (720, 960, 3) and np.isfinite(img).all()
+
+
+def test_room_edges_are_antialiased(camera):
+    """Where walls meet the floor the half-resolution room would leave a staircase; the seam pass brings
+    those pixels close to a 4x4-supersampled full-resolution reference."""
+    small = CameraModel(camera.fx / 3, camera.fy / 3, camera.cx / 3, camera.cy / 3, camera.dist, 320, 240)
+    course = load_course(REPO / "config" / "courses" / "walls.yaml")
+    opts = RenderOptions(noise_sigma=0.0, room_texture_budget=400_000)
+    default = Renderer(course, small, opts)
+    plain = default.with_options(RenderOptions(noise_sigma=0.0, room_texture_budget=400_000, antialias_seams=False))
+    reference = Renderer(course, small, RenderOptions(noise_sigma=0.0, room_texture_budget=400_000,
+                                                      background_scale=1, supersample=4))
+    # Facing the corner of the room, a little down: two wall/floor edges and a wall/wall edge in view.
+    pose = Transform.from_rpy(0.0, 0.25, math.radians(45.0), np.array([1.0, -1.0, -0.3])) * camera.body_T_cam
+    a, p, ref = (r.render(pose).astype(float) for r in (default, plain, reference))
+    seam = np.abs(a - p).max(axis=2) > 8  # the pixels the seam pass changed
+    assert seam.sum() > 200
+    err_default = np.abs(a - ref)[seam].mean()
+    err_plain = np.abs(p - ref)[seam].mean()
+    assert err_default < 0.5 * err_plain, (err_default, err_plain)

@@ -64,6 +64,7 @@ class RenderOptions:
     vignetting_strength: float = 0.3  # fraction of light lost at the image corners
     supersample: int = 2  # sub-pixel rays per pixel axis on markers (1 = one ray per pixel)
     background_scale: int = 2  # room rendered at 1/scale resolution, then upsampled (1 = full)
+    antialias_seams: bool = True  # re-render the room's face edges at full resolution, supersampled
     texels_per_m: float = 256.0  # room texture density at mip level 0 (lowered for very large rooms)
     room_texture_budget: int = 12_000_000  # most level-0 room texels
     quiet_zone_cells: int = 1  # white margin around each marker, in marker cells (>= 1)
@@ -354,6 +355,9 @@ class Renderer:
         self._xy_min = self._ss_xy.reshape(-1, 2).min(axis=0).astype(np.float64)
         self._xy_max = self._ss_xy.reshape(-1, 2).max(axis=0).astype(np.float64)
         self._atlas = _RoomAtlas(course, o)
+        geo = np.arange(256) & 31
+        axis = np.where(geo & 1, 0, np.where(geo & 2, 1, 2))
+        self._face_of_code = (2 * axis + ((geo >> (2 + axis)) & 1)).astype(np.uint8)
         self._markers = _MarkerTextures(course.dictionary, o.quiet_zone_cells)
         self._noise_luts = self._make_noise_luts(o.noise_sigma)
         self._vignette = self._make_vignette() if o.vignetting else None
@@ -384,13 +388,70 @@ class Renderer:
 
     # ----------------------------------------------------------------------------------------------
     def _render_room(self, world_T_cam: Transform) -> np.ndarray:
-        """The room box seen from ``world_T_cam``, at full size (ray-cast at 1/background_scale)."""
+        """The room box seen from ``world_T_cam``, at full size (ray-cast at 1/background_scale).
+
+        Pixels along the edges between faces (wall/floor, wall/wall...) are ray-cast again at full
+        resolution with the sub-pixel rays and box-averaged: no staircase where the surfaces meet.
+        """
         room = self.course.room
         lo = np.array(room.min_m, np.float64)
         hi = np.array(room.max_m, np.float64)
         # A camera leaving the box (a crash) would break the ray casting: keep it just inside.
         c = np.clip(world_T_cam.t, lo + 1e-4, hi - 1e-4)
-        d = world_T_cam.R.astype(np.float32) @ self._bg_rays  # (3, N) world directions, |d| = |ray|
+        tabs = self._room_tables(c)
+        R32 = world_T_cam.R.astype(np.float32)
+        b = self._bg_scale
+        shape = self._bg_shape
+        bg, face = self._room_samples(R32 @ self._bg_rays, self._bg_norm, c, lo, hi, tabs, float(b), shape)
+        bg = bg.reshape(shape + (3,))
+        if b != 1:
+            bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
+        self._antialias_seams(bg, face.reshape(shape), R32, c, lo, hi, tabs)
+        return bg
+
+    def _antialias_seams(self, img: np.ndarray, face: np.ndarray, R32: np.ndarray, c: np.ndarray,
+                         lo: np.ndarray, hi: np.ndarray, tabs: np.ndarray) -> None:
+        """Re-render, in place, the pixels of background blocks next to a change of face."""
+        s, b = self.options.supersample, self._bg_scale
+        if s * b == 1 or not self.options.antialias_seams:
+            return
+        # Blocks on both sides of every change of face.
+        edge = np.zeros(face.shape, bool)
+        dh = face[:, :-1] != face[:, 1:]
+        dv = face[:-1, :] != face[1:, :]
+        edge[:, :-1] |= dh
+        edge[:, 1:] |= dh
+        edge[:-1, :] |= dv
+        edge[1:, :] |= dv
+        by, bx = np.nonzero(edge)
+        if by.size == 0:
+            return
+        n = b * s  # sub-pixel rays per block side
+        k = np.arange(n)
+        rows = (by[:, None] * n + k[None, :])[:, :, None]  # (N, n, 1) rows of the sub-pixel ray grid
+        cols = (bx[:, None] * n + k[None, :])[:, None, :]  # (N, 1, n)
+        xy = self._rays[s][rows, cols]  # (N, n, n, 2)
+        m = xy.shape[0] * n * n
+        rays = np.empty((3, m), np.float32)
+        rays[0] = xy[..., 0].reshape(-1)
+        rays[1] = xy[..., 1].reshape(-1)
+        rays[2] = 1.0
+        norm = np.sqrt(rays[0] ** 2 + rays[1] ** 2 + 1.0)
+        colors, _ = self._room_samples(R32 @ rays, norm, c, lo, hi, tabs, 1.0 / s)
+        # (N, b, s, b, s, 3): average the s x s samples of each of the block's b x b pixels.
+        px = colors.reshape(-1, b, s, b, s, 3).mean(axis=(2, 4), dtype=np.float32)
+        ys = (by[:, None] * b + np.arange(b)[None, :])[:, :, None]  # b divides the image size
+        xs = (bx[:, None] * b + np.arange(b)[None, :])[:, None, :]
+        img[ys, xs] = (px + 0.5).astype(np.uint8)
+
+    def _room_samples(self, d: np.ndarray, norm: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      tabs: np.ndarray, px_scale: float, shape: tuple[int, int] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Colours (N, 1, 3) uint8 and face ids (N,) of world rays ``d`` (3, N) from ``c``.
+
+        ``norm`` is |d|; ``px_scale`` the ray's footprint in pixels (for the mip level); ``shape`` the
+        image layout of the rays, if they form one.
+        """
         dx, dy, dz = d[0], d[1], d[2]
         # Inverse hit distance along each axis: the larger of the two walls' values (only one is > 0).
         ia = (1.0 / (hi - c)).astype(np.float32)
@@ -405,20 +466,21 @@ class Renderer:
         code |= (dx > 0).view(np.uint8) << 2
         code |= (dy > 0).view(np.uint8) << 3
         code |= (dz > 0).view(np.uint8) << 4
+        face = cv2.LUT(code, self._face_of_code).reshape(-1)
         t = np.reciprocal(qm, out=qm)
-        tabs = self._room_tables(c)
-        # Footprint of one background pixel on the surface (major axis) in level-0 texels,
-        # t^2 |ray| * scale / (f * distance to the face); the mip level counts the powers of two below it.
+        # Footprint of one ray on the surface (major axis) in level-0 texels:
+        # t^2 |ray| * px_scale / (f * distance to the face).
         g = t * t
-        g *= self._bg_norm
+        g *= norm
         g *= cv2.LUT(code, tabs[6]).reshape(-1)
+        if px_scale != 1.0:
+            g *= px_scale
         # Trilinear: blend the two mip levels around log2(footprint) so level changes leave no seams.
         lf = np.log2(np.maximum(g, 1.0, out=g), out=g)
         np.minimum(lf, _ROOM_LEVELS - 1.0, out=lf)
         lev0 = np.minimum(lf, _ROOM_LEVELS - 2.0).astype(np.uint8)
         frac = lf - lev0
         code |= lev0 << 5
-        shape = self._bg_shape
         lut = lambda k: cv2.LUT(code, tabs[k]).reshape(-1)  # noqa: E731
         u = lut(1) * dx
         u += lut(2) * dy
@@ -434,15 +496,20 @@ class Renderer:
         v1 = v * 0.5
         v1 += lut(8)
         atlas = self._atlas.image
+        n = d.shape[1]
+        if shape is None:  # a loose set of rays: lay them out in rows (remap wants < 32767 per side)
+            cols = 1024
+            rows = -(-n // cols)
+            pad = rows * cols - n
+            u, v, u1, v1, frac = (np.pad(a, (0, pad)) for a in (u, v, u1, v1, frac))
+            shape = (rows, cols)
         samples = [
             cv2.remap(atlas, uu.reshape(shape), vv.reshape(shape), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             for uu, vv in ((u, v), (u1, v1))
         ]
         frac = frac.reshape(shape)
         bg = cv2.blendLinear(samples[0], samples[1], 1.0 - frac, frac)
-        if self._bg_scale != 1:
-            bg = cv2.resize(bg, (self.camera.width, self.camera.height), interpolation=cv2.INTER_LINEAR)
-        return bg
+        return bg.reshape(-1, 1, 3)[:n], face
 
     def _room_tables(self, c: np.ndarray) -> np.ndarray:
         """Per pixel-code lookup tables (9, 256) float32 for camera position ``c`` (world, metres).
@@ -474,7 +541,7 @@ class Renderer:
         tab[4] = np.where(floorish, dens * f_vs, 0.0)
         tab[5] = np.where(floorish, 0.0, dens * f_vs)
         dist = np.maximum(np.abs(f_value - c[f_axis.astype(int)]), 1e-6)
-        tab[6] = self._bg_scale * a.rho / (self.f_px * dist)
+        tab[6] = a.rho / (self.f_px * dist)
         # From level L's texel coordinates to level L+1's: u' = u / 2 + off(L+1) - off(L) / 2 - 1/4.
         off1 = a.offset[face, np.minimum(level + 1, _ROOM_LEVELS - 1)]
         tab[7] = off1[:, 0] - 0.5 * off[:, 0] - 0.25
