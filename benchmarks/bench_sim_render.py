@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 from tellonav.camera import load_camera  # noqa: E402
 from tellonav.course import load_course  # noqa: E402
 from tellonav.geometry import Transform  # noqa: E402
-from tellonav.sim.encode import H264Encoder, packetize  # noqa: E402
+from tellonav.sim.encode import H264Encoder, is_keyframe, packetize  # noqa: E402
 from tellonav.sim.render import Renderer, RenderOptions  # noqa: E402
 
 
@@ -79,6 +79,8 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
     params = cv2.aruco.DetectorParameters()
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_7X7_100), params)
     render_ms, encode_ms, cpu_ms, seen, in_view, nbytes, npackets = [], [], [], [], [], 0, 0
+    key_sizes: list[int] = []
+    other_sizes: list[int] = []
     renderer.render(poses[0] * camera.body_T_cam, rng)  # warm-up: marker textures made on first use
     for i, world_T_body in enumerate(poses):
         c0 = time.thread_time()
@@ -93,6 +95,7 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
         for u in units:
             nbytes += len(u)
             npackets += len(packetize(u))
+            (key_sizes if is_keyframe(u) else other_sizes).append(len(u))
         if i % 10 == 0:
             _, ids, _ = detector.detectMarkers(img)
             seen.append(0 if ids is None else len(ids))
@@ -113,7 +116,8 @@ def run(name: str, course_file: str, poses: list[Transform], options: RenderOpti
           f" load average {os.getloadavg()[0]:.1f})")
     print(f"  markers in view (centre in the image): median {np.median(in_view):.0f}, max {max(in_view)};"
           f" detected (ArUco, default parameters): median {np.median(seen):.0f}, max {max(seen)};"
-          f" stream {nbytes * 8 / (len(poses) / 30.0) / 1e6:.2f} Mbit/s, {npackets / len(poses):.1f} packets/frame")
+          f" stream {nbytes * 8 / (len(poses) / 30.0) / 1e6:.2f} Mbit/s, {npackets / len(poses):.1f} packets/frame,"
+          f" keyframes {np.median(key_sizes) / 1e3:.0f} KB, others {np.median(other_sizes) / 1e3:.1f} KB (median)")
 
 
 def main() -> int:
