@@ -1,6 +1,9 @@
 """The 2019 thesis's marker chain, as a baseline to measure the graph against. Pure.
 
-- The first marker seen is the origin (world = its frame, with ``origin_mount`` as in the estimator).
+- The first marker seen anchors the chain (its frame, with ``origin_mount`` as in the estimator), as the
+  thesis did. Once ``origin_id`` is placed the whole chain is re-expressed in the origin's frame (with the
+  mount), so the map is comparable with ground truth; if the origin is never seen the first marker stays
+  the world and ``MapEstimate.anchored_at_origin`` is False.
 - A new marker is placed from a co-visible, already placed marker once ``samples_per_pair`` (12) samples
   of the pair transform ``placed_T_new = (cam_T_placed)^-1 * cam_T_new`` are collected. The average
   discards, PER COMPONENT, the minimum and the maximum: the six components are the translation x, y, z
@@ -32,6 +35,7 @@ _FLOOR_VAR = 1e-4  # (1 cm)^2, (0.01 rad)^2
 
 @dataclass(frozen=True)
 class ChainConfig:
+    origin_id: int = 1
     origin_mount: str = "floor"
     dictionary: str = "DICT_7X7_100"
     samples_per_pair: int = 12
@@ -77,7 +81,7 @@ class ChainSlam:
         self.config = config or ChainConfig()
         self._markers: dict[int, tuple[Transform, np.ndarray, float]] = {}  # world_T_marker, cov, size
         self._samples: dict[tuple[int, int], list[Transform]] = {}
-        self._origin: int | None = None
+        self._origin: int | None = None  # the marker that anchored the chain (first seen)
         self._version = 0
         self._cache: MapEstimate | None = None
 
@@ -111,7 +115,7 @@ class ChainSlam:
         if not placed:
             return None
         cams = [self._markers[i][0] * cam_T[i].inverse() for i in placed]
-        world_T_cam = average_transforms(cams)
+        world_T_cam = self.world_T_chain() * average_transforms(cams)
         cov = np.eye(6) * _FLOOR_VAR
         if len(cams) > 1:
             dt = np.array([c.t - world_T_cam.t for c in cams])
@@ -127,17 +131,26 @@ class ChainSlam:
             tuple(sorted(placed)),
         )
 
+    def world_T_chain(self) -> Transform:
+        """The chain's frame (first marker's) in the output world (origin marker's, once placed)."""
+        origin = self._markers.get(self.config.origin_id)
+        if origin is None or self._origin == self.config.origin_id:
+            return Transform.identity()
+        return mount_transform(self.config.origin_mount) * origin[0].inverse()
+
     def _changed(self) -> None:
         self._version += 1
         self._cache = None
 
     def current_map(self) -> MapEstimate:
         if self._cache is None:
+            W = self.world_T_chain()
+            # covariances are in each marker's own frame (right perturbation): unchanged by the re-expression
             self._cache = MapEstimate(
-                origin_id=self._origin if self._origin is not None else -1,
+                origin_id=self.config.origin_id,
                 dictionary=self.config.dictionary,
-                markers=tuple(MarkerEstimate(i, s, T, c) for i, (T, c, s) in sorted(self._markers.items())),
+                markers=tuple(MarkerEstimate(i, s, W * T, c) for i, (T, c, s) in sorted(self._markers.items())),
                 version=self._version,
-                anchored_at_origin=True,
+                anchored_at_origin=self.config.origin_id in self._markers,
             )
         return self._cache

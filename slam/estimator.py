@@ -16,12 +16,27 @@ Design (why):
   marker (OpenCV's iterative PnP from the best hypothesis), with a 6x6 covariance from the reprojection
   Jacobian (map uncertainty not included).
 - IPPE ambiguity: the camera hypothesis of each (marker, candidate) pair is scored by how well it explains
-  every mapped marker in view, by agreement with gravity (state roll/pitch) and with the last pose; a new
-  marker's candidate must agree with the floor (if ``floor``) or be unambiguous by reprojection (ratio)
-  — otherwise the marker waits for a better view.
+  every mapped marker in view, by agreement with gravity (state roll/pitch) and with the last pose.
+  A new marker's candidate must lie flat on the floor (if ``floor``); without ``floor`` it must be
+  CONFIRMED by several localised views: each view gives both candidates as ``internal_T_marker``; the
+  right solution stays put while the wrong one moves with the viewpoint, so a candidate enters once it
+  agrees (``confirm_angle_deg`` and ``confirm_distance_frac`` of the range) with at least
+  ``confirm_views - 1`` earlier views AND at least one of those views rules the rival out. A hovering
+  camera cannot tell them apart: after ``confirm_max_views`` undecided views the candidate whose matching
+  reprojection errors sum lower by ``ambiguity_ratio`` wins, otherwise the marker keeps waiting.
+  Candidates within ``confirm_angle_deg`` of each other, or whose rival reprojects worse than
+  ``max_reprojection_px``, are not ambiguous and enter at once.
+- After the fact: a mapped marker that PnP leaves out (reprojection above ``max_reprojection_px`` while
+  the other markers localise the frame) ``suspect_frames`` frames in a row is taken for a flip that got
+  in: its corner factors are removed from iSAM2 (its old variables stay, held by a weak prior), it gets a
+  new key generation and re-enters through confirmation. Counted as ``suspect_flip``.
+- ``rejections`` counts, per ``(marker_id, reason)``, every frame in which a detection was not used
+  (reasons in ``REJECTION_REASONS``), for the offline summary.
 - Optional factors: ``AttitudeFactorPose3`` (gravity from the state's roll/pitch) and a ToF height prior
-  on keyframes; the ``floor`` prior on every marker (attitude + z). ``use_velocity`` is accepted but not
-  implemented (see report).
+  on keyframes; the ``floor`` prior on every marker (attitude + z). There is no velocity factor: the
+  Tello reports velocity in whole dm/s, and integrated over keyframe gaps of 0.5-5 s that is a 5-50 cm
+  uncertainty, far weaker than the corner factors; it would only help as a per-frame odometry chain,
+  which the keyframe design deliberately avoids.
 - ``batch_optimize`` rebuilds the graph with EVERY localised frame as a node and runs Levenberg-Marquardt
   from the incremental solution.
 
@@ -34,7 +49,8 @@ Covariances: 6x6, rotation then translation, right perturbation (see slam.types)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 
 import cv2
 import gtsam
@@ -49,6 +65,15 @@ from tellonav.markers import marker_corners
 from tellonav.messages import TelloState
 
 _EZ = np.array([0.0, 0.0, 1.0])
+
+REJECTION_REASONS: dict[str, str] = {
+    "waiting_for_views": "new marker held back: its IPPE candidate is not yet confirmed by enough views",
+    "ambiguous_flip": "new marker held back: enough views, but both IPPE candidates still fit them",
+    "not_on_floor": "new marker held back (floor): neither IPPE candidate lies flat on the floor",
+    "reprojection": "mapped marker left out of a frame: PnP reprojection above max_reprojection_px",
+    "size_mismatch": "detection's marker size differs from the mapped marker's",
+    "suspect_flip": "mapped marker re-initialised: it failed reprojection suspect_frames frames in a row",
+}
 
 
 @dataclass(frozen=True)
@@ -66,14 +91,18 @@ class EstimatorConfig:
     attitude_sigma_rad: float = 0.03
     use_tof: bool = False
     tof_sigma_m: float = 0.03
-    use_velocity: bool = False
     floor: bool = False
     floor_z_m: float = 0.0
     floor_sigma_rad: float = 0.002
     floor_sigma_m: float = 0.002
     anchor_sigma: float = 1e-4  # rad and m: the anchor marker's prior
     max_reprojection_px: float = 4.0  # a mapped marker worse than this in PnP is left out of the frame
-    ambiguity_ratio: float = 1.5  # a new non-floor marker needs err(2nd)/err(best) above this
+    ambiguity_ratio: float = 1.5  # undecided after confirm_max_views: summed err(rival)/err(best) above this
+    confirm_views: int = 3  # views a new non-floor marker's candidate must agree across
+    confirm_angle_deg: float = 10.0  # two views agree on a marker within this rotation ...
+    confirm_distance_frac: float = 0.05  # ... and this fraction of the camera-to-marker range (>= 3 cm)
+    confirm_max_views: int = 12  # pending views kept per marker
+    suspect_frames: int = 15  # consecutive reprojection failures that re-initialise a mapped marker
     floor_tolerance_deg: float = 25.0  # a new floor marker's z must be this close to world up
     gravity_weight_px_per_deg: float = 0.5
     motion_weight_px_per_deg: float = 0.2
@@ -90,6 +119,10 @@ class EstimatorConfig:
             raise ConfigError("corner_sigma_px must be > 0")
         if self.keyframe_translation_m < 0 or self.keyframe_rotation_deg < 0:
             raise ConfigError("keyframe thresholds must be >= 0")
+        if self.confirm_views < 1 or self.confirm_max_views < self.confirm_views:
+            raise ConfigError("confirm_views must be >= 1 and <= confirm_max_views")
+        if self.suspect_frames < 1:
+            raise ConfigError("suspect_frames must be >= 1")
 
 
 def mount_transform(mount: str) -> Transform:
@@ -123,8 +156,17 @@ class _Localised:
 
 
 @dataclass
+class _View:
+    """One view of a not yet mapped marker: its IPPE candidates as ``internal_T_marker``."""
+
+    poses: list[Transform]
+    errs: list[float]
+    range_m: float
+
+
+@dataclass
 class _Pending:
-    count: int = 0
+    views: list[_View] = field(default_factory=list)
 
 
 def _projection_jacobian(camera: CameraModel, p_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,6 +233,11 @@ class MarkerSlam:
         self._kf_of_marker: dict[int, list[int]] = {}
         self._frames: list[_Frame] = []
         self._pending: dict[int, _Pending] = {}
+        self._rejections: Counter[tuple[int, str]] = Counter()
+        self._gen: dict[int, int] = {}  # key generation per marker (grows on re-initialisation)
+        self._marker_factors: dict[int, list[int]] = {}  # iSAM2 indices of each marker's corner factors
+        self._bad_streak: dict[int, int] = {}
+        self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
         self._last: tuple[int, Transform] | None = None  # (stamp_ns, internal_T_cam)
         self._map_version = 0
         self._map_cache: MapEstimate | None = None
@@ -218,6 +265,20 @@ class MarkerSlam:
     @property
     def keyframe_count(self) -> int:
         return len(self._keyframes)
+
+    @property
+    def rejections(self) -> dict[tuple[int, str], int]:
+        """Frames in which a detection was not used, per ``(marker_id, reason)``; reasons in
+        ``REJECTION_REASONS``. A copy: counting goes on in the estimator."""
+        return dict(self._rejections)
+
+    @property
+    def reinitialised(self) -> tuple[tuple[int, int], ...]:
+        """``(stamp_ns, marker_id)`` of every mapped marker re-initialised as a suspected flip."""
+        return tuple(self._reinitialised)
+
+    def _reject(self, marker_id: int, reason: str) -> None:
+        self._rejections[(marker_id, reason)] += 1
 
     def world_T_internal(self) -> Transform:
         """Graph frame to output world: identity unless anchored away from the (later seen) origin."""
@@ -248,6 +309,7 @@ class MarkerSlam:
         if loc is None:
             return None
         internal_T_cam = loc.internal_T_cam
+        self._check_suspects(frame.stamp_ns, dets, {d.marker_id for d in loc.used})
         new = self._new_markers(dets, internal_T_cam, {d.marker_id for d in loc.used})
         keyframe = bool(new) or self._needs_keyframe(internal_T_cam, {d.marker_id for d in loc.used})
         cov_cam = loc.covariance
@@ -319,7 +381,14 @@ class MarkerSlam:
         return wp, ip
 
     def _localise(self, stamp_ns: int, dets: list[MarkerDetection], up_cam: np.ndarray | None) -> _Localised | None:
-        known = [d for d in dets if d.marker_id in self._markers and self._sizes.get(d.marker_id, d.size_m) == d.size_m]
+        known = []
+        for d in dets:
+            if d.marker_id not in self._markers:
+                continue
+            if self._sizes.get(d.marker_id, d.size_m) != d.size_m:
+                self._reject(d.marker_id, "size_mismatch")
+                continue
+            known.append(d)
         if not known:
             return None
         last = None
@@ -345,6 +414,10 @@ class MarkerSlam:
             used = [d for d, b in zip(used, bad, strict=True) if not b]
         if bad.all():
             return None
+        used_ids = {d.marker_id for d in used}
+        for d in known:
+            if d.marker_id not in used_ids:
+                self._reject(d.marker_id, "reprojection")
         rms = float(np.sqrt(np.mean(per**2)))
         return _Localised(internal_T_cam, used, rms, cov)
 
@@ -409,19 +482,95 @@ class MarkerSlam:
                 i = int(np.argmin(tilts))
                 if tilts[i] <= tol:
                     chosen = poses[i]
-            else:
-                errs = [c.reprojection_error_px for c in d.candidates]
-                if len(errs) == 1 or errs[1] > self.config.ambiguity_ratio * max(errs[0], 0.05):
-                    chosen = poses[0]
-                elif poses[0].angle_to(poses[-1]) < math.radians(10.0):
-                    chosen = poses[0]  # both solutions agree: no real ambiguity
                 else:
-                    p = self._pending.setdefault(d.marker_id, _Pending())
-                    p.count += 1
+                    self._reject(d.marker_id, "not_on_floor")
+            else:
+                chosen = self._confirm(d, poses, internal_T_cam)
             if chosen is not None:
                 out.append((d, chosen))
                 self._pending.pop(d.marker_id, None)
         return out
+
+    def _confirm(self, d: MarkerDetection, poses: list[Transform], internal_T_cam: Transform) -> Transform | None:
+        """The new marker's ``internal_T_marker`` once a candidate is confirmed across views, else None."""
+        cfg = self.config
+        errs = [c.reprojection_error_px for c in d.candidates]
+        keep = [j for j, e in enumerate(errs) if j == 0 or e <= cfg.max_reprojection_px]
+        poses, errs = [poses[j] for j in keep], [errs[j] for j in keep]
+        tol_rad = math.radians(cfg.confirm_angle_deg)
+        if len(poses) == 1 or poses[0].angle_to(poses[1]) < tol_rad:
+            return poses[0]  # no real ambiguity
+        range_m = float(np.linalg.norm(poses[0].t - internal_T_cam.t))
+        pend = self._pending.setdefault(d.marker_id, _Pending())
+
+        def match(T: Transform, v: _View) -> int | None:
+            tol_m = max(0.03, cfg.confirm_distance_frac * max(range_m, v.range_m))
+            for j, q in enumerate(v.poses):
+                if T.angle_to(q) < tol_rad and float(np.linalg.norm(T.t - q.t)) < tol_m:
+                    return j
+            return None
+
+        matches = [[match(T, v) for v in pend.views] for T in poses]
+        agree = [{k for k, j in enumerate(m) if j is not None} for m in matches]
+        best = max(range(2), key=lambda j: (len(agree[j]), -errs[j]))
+        rival = 1 - best
+        earlier = list(pend.views)
+        pend.views.append(_View(poses, errs, range_m))
+        if len(pend.views) > cfg.confirm_max_views:
+            pend.views.pop(0)
+        if len(agree[best]) < cfg.confirm_views - 1:
+            self._reject(d.marker_id, "waiting_for_views")
+            return None
+        if len(agree[best]) >= len(agree[rival]) + 2:
+            return poses[best]  # the rival moved with the viewpoint
+        # Otherwise the summed reprojection errors decide (the wrong solution fits systematically worse).
+        sums = [
+            errs[c] + sum(v.errs[j] for v, j in zip(earlier, matches[c], strict=True) if j is not None)
+            for c in range(2)
+        ]
+        lo = int(np.argmin(sums))
+        if len(agree[lo]) >= cfg.confirm_views - 1 and sums[1 - lo] > cfg.ambiguity_ratio * max(sums[lo], 1e-3):
+            return poses[lo]
+        self._reject(d.marker_id, "ambiguous_flip")
+        return None
+
+    def _check_suspects(self, stamp_ns: int, dets: list[MarkerDetection], used: set[int]) -> None:
+        """Count consecutive frames each mapped marker fails reprojection; re-initialise persistent ones."""
+        for d in dets:
+            i = d.marker_id
+            if i not in self._in_graph:
+                continue
+            if i in used:
+                self._bad_streak[i] = 0
+                continue
+            n = self._bad_streak.get(i, 0) + 1
+            self._bad_streak[i] = n
+            if n >= self.config.suspect_frames and i != self._anchor_id and i not in self._prior_cov:
+                self._reinitialise(stamp_ns, i)
+
+    def _reinitialise(self, stamp_ns: int, marker_id: int) -> None:
+        """Drop a mapped marker's corner factors; it re-enters (new keys) through confirmation."""
+        gen = self._gen.get(marker_id, 0)
+        graph = gtsam.NonlinearFactorGraph()
+        weak = gtsam.noiseModel.Isotropic.Sigma(6, 1.0)
+        # Its old variables and the keyframes that saw it must stay determined once the factors go.
+        old = fx.M(marker_id, gen)
+        graph.add(gtsam.PriorFactorPose3(old, self._isam.calculateEstimatePose3(old), weak))
+        for k in self._kf_of_marker.get(marker_id, ()):
+            graph.add(gtsam.PriorFactorPose3(fx.C(k), self._isam.calculateEstimatePose3(fx.C(k)), weak))
+        self._isam.update(graph, gtsam.Values(), self._marker_factors.pop(marker_id, []))
+        self._gen[marker_id] = gen + 1
+        self._in_graph.discard(marker_id)
+        self._markers.pop(marker_id, None)
+        self._kf_of_marker.pop(marker_id, None)
+        self._pending.pop(marker_id, None)
+        self._bad_streak.pop(marker_id, None)
+        self._reject(marker_id, "suspect_flip")
+        self._reinitialised.append((stamp_ns, marker_id))
+        for kf in self._keyframes:
+            kf.ids = kf.ids - {marker_id}
+        self._map_version += 1
+        self._map_cache = None
 
     def _needs_keyframe(self, internal_T_cam: Transform, ids: set[int]) -> bool:
         if not ids:
@@ -455,23 +604,38 @@ class MarkerSlam:
         for d, internal_T_marker in new:
             self._add_marker_to_graph(graph, values, d.marker_id, d.size_m, internal_T_marker)
         observed = list(used) + [d for d, _ in new if d.marker_id not in {u.marker_id for u in used}]
+        spans: list[tuple[int, int, int]] = []  # (marker_id, first, end) positions in ``graph``
         for d in observed:
+            n0 = graph.size()
             fx.add_corner_factors(
-                graph, key, d.marker_id, self._gcam.measurements(d.corners_px), self._gcam.K, self._noise
+                graph,
+                key,
+                d.marker_id,
+                self._gcam.measurements(d.corners_px),
+                self._gcam.K,
+                self._noise,
+                self._gen.get(d.marker_id, 0),
             )
+            spans.append((d.marker_id, n0, graph.size()))
         self._state_factors(graph, key, state)
-        self._isam.update(graph, values)
+        result = self._isam.update(graph, values)
+        indices = list(result.getNewFactorsIndices())
+        for i, a, b in spans:
+            self._marker_factors.setdefault(i, []).extend(indices[a:b])
         est = self._isam.calculateEstimatePose3(key)
         internal_T_cam = fx.from_pose3(est)
         ids = frozenset(d.marker_id for d in observed)
         for i in ids:
-            self._markers[i] = fx.from_pose3(self._isam.calculateEstimatePose3(fx.M(i))).inverse()
+            self._markers[i] = fx.from_pose3(self._isam.calculateEstimatePose3(self._mkey(i))).inverse()
             self._kf_of_marker.setdefault(i, []).append(k)
         self._keyframes.append(_Keyframe(internal_T_cam.t.copy(), internal_T_cam.R[:, 2].copy(), ids))
         self._map_version += 1
         self._map_cache = None
         cov = np.asarray(self._isam.marginalCovariance(key))
         return internal_T_cam, cov
+
+    def _mkey(self, marker_id: int) -> int:
+        return fx.M(marker_id, self._gen.get(marker_id, 0))
 
     def _add_marker_to_graph(
         self,
@@ -482,23 +646,28 @@ class MarkerSlam:
         internal_T_marker: Transform,
     ) -> None:
         cfg = self.config
-        fx.add_marker_variables(graph, values, marker_id, size_m, internal_T_marker)
+        gen = self._gen.get(marker_id, 0)
+        fx.add_marker_variables(graph, values, marker_id, size_m, internal_T_marker, gen)
         if self.prior_map is not None and marker_id in self._prior_cov:
             cov = fx.marker_inverse_covariance(internal_T_marker, self._prior_cov[marker_id]) + 1e-10 * np.eye(6)
             graph.add(
                 gtsam.PriorFactorPose3(
-                    fx.M(marker_id), fx.to_pose3(internal_T_marker.inverse()), gtsam.noiseModel.Gaussian.Covariance(cov)
+                    fx.M(marker_id, gen),
+                    fx.to_pose3(internal_T_marker.inverse()),
+                    gtsam.noiseModel.Gaussian.Covariance(cov),
                 )
             )
         elif marker_id == self._anchor_id:
             s = cfg.anchor_sigma
             graph.add(
                 gtsam.PriorFactorPose3(
-                    fx.M(marker_id), fx.to_pose3(internal_T_marker.inverse()), gtsam.noiseModel.Isotropic.Sigma(6, s)
+                    fx.M(marker_id, gen),
+                    fx.to_pose3(internal_T_marker.inverse()),
+                    gtsam.noiseModel.Isotropic.Sigma(6, s),
                 )
             )
         if cfg.floor and marker_id != self._anchor_id:
-            fx.floor_factors(graph, marker_id, self._internal_floor_z(), cfg.floor_sigma_rad, cfg.floor_sigma_m)
+            fx.floor_factors(graph, marker_id, self._internal_floor_z(), cfg.floor_sigma_rad, cfg.floor_sigma_m, gen)
         self._in_graph.add(marker_id)
         self._sizes[marker_id] = size_m
 
@@ -534,9 +703,9 @@ class MarkerSlam:
         est: list[MarkerEstimate] = []
         for i in sorted(self._markers):
             if i in self._in_graph:
-                mTw = fx.from_pose3(self._isam.calculateEstimatePose3(fx.M(i)))
+                mTw = fx.from_pose3(self._isam.calculateEstimatePose3(self._mkey(i)))
                 self._markers[i] = mTw.inverse()
-                cov = fx.marker_covariance_from_inverse(mTw, np.asarray(self._isam.marginalCovariance(fx.M(i))))
+                cov = fx.marker_covariance_from_inverse(mTw, np.asarray(self._isam.marginalCovariance(self._mkey(i))))
             elif i in self._prior_cov:
                 cov = self._prior_cov[i]
             else:
@@ -563,26 +732,40 @@ class MarkerSlam:
         self.current_map()  # refreshes the graph-frame marker cache
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        for i in sorted(self._in_graph):
-            self._add_marker_to_graph(graph, values, i, self._sizes[i], self._markers[i])
-        frames: list[tuple[int, _Frame]] = []
+        chosen: list[tuple[int, _Frame, list[MarkerDetection]]] = []
         for n, rec in enumerate(self._frames):
             if rec.internal_T_cam is None:
                 continue
             used_ids = set(rec.used_ids)
+            # a re-initialised marker's earlier uses were with its flipped pose: check them again
             obs = [
                 d
                 for d in rec.detections.detections
                 if d.marker_id in self._in_graph
-                and (d.marker_id in used_ids or self._consistent(rec.internal_T_cam, d))
+                and (
+                    (d.marker_id in used_ids and d.marker_id not in self._gen)
+                    or self._consistent(rec.internal_T_cam, d)
+                )
             ]
-            if not obs:
-                continue
+            if obs:
+                chosen.append((n, rec, obs))
+        # a marker no kept frame observes would be undetermined: it stays out of the batch map
+        seen = {d.marker_id for _, _, obs in chosen for d in obs}
+        for i in sorted(seen | ({self._anchor_id} & self._in_graph)):
+            self._add_marker_to_graph(graph, values, i, self._sizes[i], self._markers[i])
+        frames: list[tuple[int, _Frame]] = []
+        for n, rec, obs in chosen:
             key = fx.F(n)
             values.insert(key, fx.to_pose3(rec.internal_T_cam))
             for d in obs:
                 fx.add_corner_factors(
-                    graph, key, d.marker_id, self._gcam.measurements(d.corners_px), self._gcam.K, self._noise
+                    graph,
+                    key,
+                    d.marker_id,
+                    self._gcam.measurements(d.corners_px),
+                    self._gcam.K,
+                    self._noise,
+                    self._gen.get(d.marker_id, 0),
                 )
             self._state_factors(graph, key, rec.state)
             frames.append((n, rec))
@@ -590,13 +773,15 @@ class MarkerSlam:
         params.setMaxIterations(max_iterations)
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         marg = gtsam.Marginals(graph, result) if covariances else None
-        internal_markers = {i: fx.from_pose3(result.atPose3(fx.M(i))).inverse() for i in self._in_graph}
+        internal_markers = {
+            i: fx.from_pose3(result.atPose3(self._mkey(i))).inverse() for i in self._in_graph if i in seen
+        }
         W = self._world_T_internal_from(internal_markers)
         markers = []
         for i in sorted(internal_markers):
             mTw = internal_markers[i].inverse()
             cov = (
-                fx.marker_covariance_from_inverse(mTw, marg.marginalCovariance(fx.M(i)))
+                fx.marker_covariance_from_inverse(mTw, marg.marginalCovariance(self._mkey(i)))
                 if marg
                 else np.full((6, 6), np.nan)
             )

@@ -1,9 +1,11 @@
 """gtsam building blocks shared by the incremental and the batch estimator. Pure.
 
-Keys: ``M(id)`` holds ``marker_T_world`` of a marker (the INVERSE of its world pose, so that
+Keys: ``M(id, generation)`` holds ``marker_T_world`` of a marker (the INVERSE of its world pose, so that
 ``ProjectionFactorPPPCal3DS2`` composes ``marker_T_world * world_T_cam = marker_T_cam`` in C++), ``P(4 id + j)``
 the corner j of that marker in its own frame (held by a tight prior: it is a constant), ``C(k)`` /
-``F(i)`` ``world_T_cam`` of keyframe k / frame i. Frames: world z up, cam optical, metres, radians.
+``F(i)`` ``world_T_cam`` of keyframe k / frame i. A marker re-initialised after a suspected IPPE flip gets a new
+``generation`` (fresh keys; the old ones stay in iSAM2, held by a weak prior, since iSAM2 cannot drop a
+variable). Frames: world z up, cam optical, metres, radians.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ from tellonav.markers import marker_corners
 CORNER_PRIOR_SIGMA_M = 1e-6
 
 
-def M(marker_id: int) -> int:
-    return gtsam.symbol("m", marker_id)
+_GEN_SHIFT = 36  # generation bits above any marker id (ids < 2**32)
 
 
-def P(marker_id: int, j: int) -> int:
-    return gtsam.symbol("p", 4 * marker_id + j)
+def M(marker_id: int, generation: int = 0) -> int:
+    return gtsam.symbol("m", marker_id + (generation << _GEN_SHIFT))
+
+
+def P(marker_id: int, j: int, generation: int = 0) -> int:
+    return gtsam.symbol("p", 4 * marker_id + j + (generation << (_GEN_SHIFT + 2)))
 
 
 def C(k: int) -> int:
@@ -78,14 +83,19 @@ def corner_noise(sigma_px: float, huber_k: float) -> gtsam.noiseModel.Base:
 
 
 def add_marker_variables(
-    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, marker_id: int, size_m: float, world_T_marker: Transform
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    marker_id: int,
+    size_m: float,
+    world_T_marker: Transform,
+    generation: int = 0,
 ) -> None:
     """The marker's pose node and its four constant corner points (with their tight priors)."""
-    values.insert(M(marker_id), to_pose3(world_T_marker.inverse()))
+    values.insert(M(marker_id, generation), to_pose3(world_T_marker.inverse()))
     noise = gtsam.noiseModel.Isotropic.Sigma(3, CORNER_PRIOR_SIGMA_M)
     for j, c in enumerate(marker_corners(size_m)):
-        values.insert(P(marker_id, j), c)
-        graph.add(gtsam.PriorFactorPoint3(P(marker_id, j), c, noise))
+        values.insert(P(marker_id, j, generation), c)
+        graph.add(gtsam.PriorFactorPoint3(P(marker_id, j, generation), c, noise))
 
 
 def add_corner_factors(
@@ -95,11 +105,17 @@ def add_corner_factors(
     corners_px: np.ndarray,
     K: gtsam.Cal3DS2,
     noise: gtsam.noiseModel.Base,
+    generation: int = 0,
 ) -> None:
     for j in range(4):
         graph.add(
             gtsam_unstable.ProjectionFactorPPPCal3DS2(
-                np.asarray(corners_px[j], dtype=np.float64), noise, M(marker_id), cam_key, P(marker_id, j), K
+                np.asarray(corners_px[j], dtype=np.float64),
+                noise,
+                M(marker_id, generation),
+                cam_key,
+                P(marker_id, j, generation),
+                K,
             )
         )
 
@@ -120,7 +136,12 @@ def marker_covariance_from_inverse(marker_T_world: Transform, cov_marker_T_world
 
 
 def floor_factors(
-    graph: gtsam.NonlinearFactorGraph, marker_id: int, floor_z_m: float, sigma_rad: float, sigma_m: float
+    graph: gtsam.NonlinearFactorGraph,
+    marker_id: int,
+    floor_z_m: float,
+    sigma_rad: float,
+    sigma_m: float,
+    generation: int = 0,
 ) -> None:
     """The marker lies flat on the plane world z = floor_z_m (roll = pitch = 0, z translation fixed).
 
@@ -128,10 +149,11 @@ def floor_factors(
     translation's z component is ``-floor_z_m`` (the world plane z = floor is the marker's z = 0).
     """
     ez = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
-    graph.add(gtsam.AttitudeFactorPose3(M(marker_id), ez, gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad), ez))
+    key = M(marker_id, generation)
+    graph.add(gtsam.AttitudeFactorPose3(key, ez, gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad), ez))
     graph.add(
         gtsam.PoseTranslationPrior3D(
-            M(marker_id),
+            key,
             np.array([0.0, 0.0, -floor_z_m]),
             gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma_m])),
         )
