@@ -34,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "(192.168.10.1)")
     src.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
     src.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
+    p.add_argument("--drone-port", type=int, default=8889, help="the drone's command port (default 8889)")
     p.add_argument("--local-ip", default="0.0.0.0", help="local address for the drone's sockets")
     p.add_argument("--cmd-port", type=int, default=8889, help="local port commands are sent from (default 8889)")
     p.add_argument("--state-port", type=int, default=8890, help="local port the state arrives on")
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_live(args: argparse.Namespace, service: SlamService, flight_log: Any, stop: threading.Event) -> None:
     from tellonav.tello.link import Tello, TelloConfig
 
-    config = TelloConfig(drone_ip=args.drone, local_ip=args.local_ip, local_cmd_port=args.cmd_port,
+    config = TelloConfig(drone_ip=args.drone, drone_cmd_port=args.drone_port, local_ip=args.local_ip, local_cmd_port=args.cmd_port,
                          state_port=args.state_port, video_port=args.video_port)
     with Tello(config, observer=flight_log) as tello:
         tello.connect()
