@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from slam_flights import CACHE, REPO, Flight, load_flight, marker_errors, record, with_corner_noise  # noqa: E402
+from slam_flights import CACHE, REPO, Flight, load_flight, marker_errors, record, with_corner_noise
 
-from slam.chain import ChainConfig, ChainSlam  # noqa: E402
-from slam.estimator import EstimatorConfig, MarkerSlam  # noqa: E402
+from slam.chain import ChainConfig, ChainSlam
+from slam.estimator import EstimatorConfig, MarkerSlam
 
 FLIGHTS = {
     "thesis2": ("config/courses/thesis2.yaml", "config/paths/thesis2.yaml"),
@@ -76,9 +76,17 @@ def run(name: str, flight: Flight, frames, floor: bool) -> dict[str, object]:
         if est is not None:
             chain_traj[f.stamp_ns] = est.world_T_cam.t
     chain_map = chain.current_map()
-    res = {"name": name, "frames": len(frames), "online_frames": len(online), "keyframes": slam.keyframe_count,
-           "ate_online": ate(online, truth), "ate_batch": ate(batch, truth), "ate_chain": ate(chain_traj, truth),
-           "t_online": t_online, "t_batch": t_batch}
+    res = {
+        "name": name,
+        "frames": len(frames),
+        "online_frames": len(online),
+        "keyframes": slam.keyframe_count,
+        "ate_online": ate(online, truth),
+        "ate_batch": ate(batch, truth),
+        "ate_chain": ate(chain_traj, truth),
+        "t_online": t_online,
+        "t_batch": t_batch,
+    }
     for label, m in (("online", online_map), ("batch", batch_map), ("chain", chain_map)):
         pos, ang = marker_errors(flight.course, m.markers)
         res[f"pos_{label}"] = pos
@@ -88,16 +96,22 @@ def run(name: str, flight: Flight, frames, floor: bool) -> dict[str, object]:
 
 
 def report(r: dict[str, object]) -> None:
-    print(f"\n== {r['name']}: {r['frames']} frames, {r['online_frames']} localised online, {r['keyframes']} keyframes; "
-          f"online {r['t_online']:.1f} s, batch {r['t_batch']:.1f} s")
-    print(f"   ATE world_T_cam (cm): online {100 * r['ate_online']:.2f}   batch {100 * r['ate_batch']:.2f}   "
-          f"chain {100 * r['ate_chain']:.2f}   chain/online {r['ate_chain'] / r['ate_online']:.1f}x   "
-          f"chain/batch {r['ate_chain'] / r['ate_batch']:.1f}x")
+    print(
+        f"\n== {r['name']}: {r['frames']} frames, {r['online_frames']} localised online, {r['keyframes']} keyframes; "
+        f"online {r['t_online']:.1f} s, batch {r['t_batch']:.1f} s"
+    )
+    print(
+        f"   ATE world_T_cam (cm): online {100 * r['ate_online']:.2f}   batch {100 * r['ate_batch']:.2f}   "
+        f"chain {100 * r['ate_chain']:.2f}   chain/online {r['ate_chain'] / r['ate_online']:.1f}x   "
+        f"chain/batch {r['ate_chain'] / r['ate_batch']:.1f}x"
+    )
     for label in ("online", "batch", "chain"):
         pos, ang = r[f"pos_{label}"], r[f"ang_{label}"]
         if pos:
-            print(f"   markers {label:6s}: {len(pos):2d} mapped, position error mean {100 * np.mean(list(pos.values())):.2f} cm"
-                  f" (max {100 * max(pos.values()):.2f}), orientation mean {math.degrees(np.mean(list(ang.values()))):.2f}°")
+            mean_cm, max_cm = 100 * np.mean(list(pos.values())), 100 * max(pos.values())
+            mean_deg = math.degrees(np.mean(list(ang.values())))
+            print(f"   markers {label:6s}: {len(pos):2d} mapped, position error mean {mean_cm:.2f} cm"
+                  f" (max {max_cm:.2f}), orientation mean {mean_deg:.2f}°")
 
 
 def corridor_figures(r: dict[str, object], course) -> None:
@@ -113,8 +127,10 @@ def corridor_figures(r: dict[str, object], course) -> None:
     ours5 = [horiz(ours, i) for i in last5 if i in ours.ids]
     chain5 = [horiz(chain, i) for i in last5 if i in chain.ids]
     if ours5 and chain5:
-        print(f"   last five markers, horizontal error: ours {100 * np.mean(ours5):.2f} cm, chain "
-              f"{100 * np.mean(chain5):.2f} cm, ratio chain/ours {np.mean(chain5) / np.mean(ours5):.1f}x")
+        print(
+            f"   last five markers, horizontal error: ours {100 * np.mean(ours5):.2f} cm, chain "
+            f"{100 * np.mean(chain5):.2f} cm, ratio chain/ours {np.mean(chain5) / np.mean(ours5):.1f}x"
+        )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -123,9 +139,15 @@ def corridor_figures(r: dict[str, object], course) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     for label, m, style in (("iSAM2 + batch, --floor", ours, "o-"), ("chain (thesis)", chain, "s--")):
         xs = [k for k, i in enumerate(ids) if i in m.ids]
-        ax.plot([k + 1 for k in xs], [100 * np.linalg.norm(m.marker(ids[k]).world_T_marker.t -
-                                                            course.marker(ids[k]).world_T_marker.t) for k in xs],
-                style, label=label)
+        ax.plot(
+            [k + 1 for k in xs],
+            [
+                100 * np.linalg.norm(m.marker(ids[k]).world_T_marker.t - course.marker(ids[k]).world_T_marker.t)
+                for k in xs
+            ],
+            style,
+            label=label,
+        )
     ax.set_xlabel("marker along the corridor")
     ax.set_ylabel("position error (cm)")
     ax.set_title("30-marker corridor: error marker by marker")
@@ -150,8 +172,10 @@ def main() -> int:
         flight = load_flight(name, course, log)
         frames = with_corner_noise(flight, args.noise_px, args.seed) if args.noise_px > 0 else flight.frames
         sd, n = single_frame_scatter(flight, frames)
-        print(f"\n{name}: single-frame camera-to-marker distance error at 0.8-1.2 m: std {100 * sd:.1f} cm "
-              f"over {n} observations (corner noise {args.noise_px} px on top of the render)")
+        print(
+            f"\n{name}: single-frame camera-to-marker distance error at 0.8-1.2 m: std {100 * sd:.1f} cm "
+            f"over {n} observations (corner noise {args.noise_px} px on top of the render)"
+        )
         r = run(name, flight, frames, floor=(name == "corridor30"))
         report(r)
         if name == "corridor30":

@@ -40,8 +40,23 @@ class Flight:
 def record(course: str, path: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> Path:
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, "-m", "tellonav.cli", "sim", "record", "--course", course, "--path", path,
-               "--seed", str(seed), "--out", str(out), "--quiet", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "tellonav.cli",
+            "sim",
+            "record",
+            "--course",
+            course,
+            "--path",
+            path,
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+            "--quiet",
+            *extra,
+        ]
         subprocess.run(cmd, check=True, cwd=REPO)
     return out
 

@@ -37,11 +37,22 @@ HEALTH_PERIOD_NS = 1_000_000_000
 
 def state_json(state: TelloState) -> dict[str, Any]:
     return {
-        "schema": "tellonav.state", "version": wire.VERSION, "stamp_ns": state.stamp_ns, "sdk": state.sdk,
-        "roll_rad": state.roll_rad, "pitch_rad": state.pitch_rad, "yaw_rad": state.yaw_rad,
-        "velocity_mps": list(state.velocity_mps), "accel_mps2": list(state.accel_mps2), "tof_m": state.tof_m,
-        "height_m": state.height_m, "baro_m": state.baro_m, "battery_frac": state.battery_frac,
-        "flight_time_s": state.flight_time_s, "temp_low_c": state.temp_low_c, "temp_high_c": state.temp_high_c,
+        "schema": "tellonav.state",
+        "version": wire.VERSION,
+        "stamp_ns": state.stamp_ns,
+        "sdk": state.sdk,
+        "roll_rad": state.roll_rad,
+        "pitch_rad": state.pitch_rad,
+        "yaw_rad": state.yaw_rad,
+        "velocity_mps": list(state.velocity_mps),
+        "accel_mps2": list(state.accel_mps2),
+        "tof_m": state.tof_m,
+        "height_m": state.height_m,
+        "baro_m": state.baro_m,
+        "battery_frac": state.battery_frac,
+        "flight_time_s": state.flight_time_s,
+        "temp_low_c": state.temp_low_c,
+        "temp_high_c": state.temp_high_c,
     }
 
 
@@ -186,19 +197,38 @@ class SlamService:
             payload["compute_ms"] = compute_ms
             fl.write_json("/slam/pose", est.stamp_ns, payload, "tellonav.pose", {"type": "object"})
         if result.map is not None:
-            fl.write_json("/slam/map", result.detections.stamp_ns,
-                          json.loads(wire.encode_map(self.drone, result.map)), "tellonav.map", {"type": "object"})
-        fl.write_json("/slam/detections", result.detections.stamp_ns,
-                      json.loads(wire.encode_detections(self.drone, result.detections)),
-                      "tellonav.detections", {"type": "object"})
+            fl.write_json(
+                "/slam/map",
+                result.detections.stamp_ns,
+                json.loads(wire.encode_map(self.drone, result.map)),
+                "tellonav.map",
+                {"type": "object"},
+            )
+        fl.write_json(
+            "/slam/detections",
+            result.detections.stamp_ns,
+            json.loads(wire.encode_detections(self.drone, result.detections)),
+            "tellonav.detections",
+            {"type": "object"},
+        )
 
     def health(self, now_ns: int, status: str | None = None, message: str = "") -> wire.Health:
         st = self.stats
         if status is None:
             status = "ok" if st.localised and st.frames else "searching"
         state_age = None if self._last_state is None else (now_ns - self._last_state.stamp_ns) / 1e9
-        return wire.Health(self.drone, now_ns, status, message, st.frames, st.localised,
-                           st.percentile(50), st.percentile(99), st.fps(), state_age)
+        return wire.Health(
+            self.drone,
+            now_ns,
+            status,
+            message,
+            st.frames,
+            st.localised,
+            st.percentile(50),
+            st.percentile(99),
+            st.fps(),
+            state_age,
+        )
 
     def publish_health(self, now_ns: int, status: str | None = None, message: str = "") -> None:
         if self.publisher:

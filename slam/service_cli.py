@@ -30,8 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(tellonav/<name>/pose, map, detections, state, health).",
     )
     src = p.add_argument_group("source (one of)")
-    src.add_argument("--drone", metavar="ADDR", help="the drone's IP: the simulator (127.0.0.1) or a real Tello "
-                     "(192.168.10.1)")
+    src.add_argument(
+        "--drone", metavar="ADDR", help="the drone's IP: the simulator (127.0.0.1) or a real Tello (192.168.10.1)"
+    )
     src.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
     src.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
     p.add_argument("--drone-port", type=int, default=8889, help="the drone's command port (default 8889)")
@@ -52,8 +53,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", metavar="MAP.yaml", help="localise against this saved map")
     p.add_argument("--keep-mapping", action="store_true", help="with --map: add markers the map lacks")
     p.add_argument("--name", default="tello1", help="drone name in the zenoh keys (default tello1)")
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=f"zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})",
+    )
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--log", metavar="OUT.mcap", help="flight log to write (default logs/<time>-slam.mcap)")
     p.add_argument("--no-log", action="store_true", help="write no flight log")
@@ -73,8 +79,13 @@ def _pipeline(args: argparse.Namespace) -> SlamPipeline:
 
         prior = load_map(args.map)
     estimator = EstimatorConfig(
-        origin_id=args.origin, origin_mount=args.origin_mount, dictionary=args.dictionary, floor=args.floor,
-        use_attitude=not args.no_attitude, use_tof=args.tof, prior_map=prior,
+        origin_id=args.origin,
+        origin_mount=args.origin_mount,
+        dictionary=args.dictionary,
+        floor=args.floor,
+        use_attitude=not args.no_attitude,
+        use_tof=args.tof,
+        prior_map=prior,
         keep_mapping=bool(args.keep_mapping or prior is None),
     )
     return SlamPipeline(camera, detector, estimator, args.method)
@@ -93,8 +104,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_log:
         from tellonav.log.writer import FlightLogWriter
 
-        out = Path(args.log) if args.log else Path("logs") / (
-            dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ") + "-slam.mcap")
+        out = (
+            Path(args.log)
+            if args.log
+            else Path("logs") / (dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ") + "-slam.mcap")
+        )
         out.parent.mkdir(parents=True, exist_ok=True)
         flight_log = FlightLogWriter.open(out)
         flight_log.write_metadata("slam", {k: str(v) for k, v in vars(args).items() if k != "func"})
@@ -124,8 +138,14 @@ def run(args: argparse.Namespace) -> int:
 def _run_live(args: argparse.Namespace, service: SlamService, flight_log: Any, stop: threading.Event) -> None:
     from tellonav.tello.link import Tello, TelloConfig
 
-    config = TelloConfig(drone_ip=args.drone, drone_cmd_port=args.drone_port, local_ip=args.local_ip, local_cmd_port=args.cmd_port,
-                         state_port=args.state_port, video_port=args.video_port)
+    config = TelloConfig(
+        drone_ip=args.drone,
+        drone_cmd_port=args.drone_port,
+        local_ip=args.local_ip,
+        local_cmd_port=args.cmd_port,
+        state_port=args.state_port,
+        video_port=args.video_port,
+    )
     with Tello(config, observer=flight_log) as tello:
         tello.connect()
         tello.streamon()

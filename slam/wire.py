@@ -80,13 +80,22 @@ def _load(data: bytes, schema: str) -> dict[str, Any]:
 
 def encode_pose(drone: str, est: PoseEstimate, latency_ms: float) -> bytes:
     rms = est.reprojection_rms_px
-    return _dump({
-        "schema": "tellonav.pose", "version": VERSION, "drone": drone, "stamp_ns": int(est.stamp_ns),
-        "world_T_body": _pose_json(est.world_T_body), "world_T_cam": _pose_json(est.world_T_cam),
-        "covariance_body": _cov_json(est.covariance_body), "covariance_cam": _cov_json(est.covariance_cam),
-        "markers_seen": [int(i) for i in est.markers_seen], "keyframe": bool(est.keyframe),
-        "reprojection_rms_px": float(rms) if math.isfinite(rms) else None, "latency_ms": float(latency_ms),
-    })
+    return _dump(
+        {
+            "schema": "tellonav.pose",
+            "version": VERSION,
+            "drone": drone,
+            "stamp_ns": int(est.stamp_ns),
+            "world_T_body": _pose_json(est.world_T_body),
+            "world_T_cam": _pose_json(est.world_T_cam),
+            "covariance_body": _cov_json(est.covariance_body),
+            "covariance_cam": _cov_json(est.covariance_cam),
+            "markers_seen": [int(i) for i in est.markers_seen],
+            "keyframe": bool(est.keyframe),
+            "reprojection_rms_px": float(rms) if math.isfinite(rms) else None,
+            "latency_ms": float(latency_ms),
+        }
+    )
 
 
 @dataclass(frozen=True)
@@ -116,42 +125,66 @@ def decode_pose(data: bytes) -> PoseMessage:
 
 
 def encode_map(drone: str, m: MapEstimate) -> bytes:
-    return _dump({
-        "schema": "tellonav.map", "version": VERSION, "drone": drone, "map_version": int(m.version),
-        "origin_id": int(m.origin_id), "dictionary": m.dictionary, "anchored_at_origin": m.anchored_at_origin,
-        "markers": [
-            {"id": int(k.marker_id), "size_m": float(k.size_m), **_pose_json(k.world_T_marker),
-             "covariance": _cov_json(k.covariance)}
-            for k in m.markers
-        ],
-    })
+    return _dump(
+        {
+            "schema": "tellonav.map",
+            "version": VERSION,
+            "drone": drone,
+            "map_version": int(m.version),
+            "origin_id": int(m.origin_id),
+            "dictionary": m.dictionary,
+            "anchored_at_origin": m.anchored_at_origin,
+            "markers": [
+                {
+                    "id": int(k.marker_id),
+                    "size_m": float(k.size_m),
+                    **_pose_json(k.world_T_marker),
+                    "covariance": _cov_json(k.covariance),
+                }
+                for k in m.markers
+            ],
+        }
+    )
 
 
 def decode_map(data: bytes) -> MapEstimate:
     o = _load(data, "tellonav.map")
     try:
         markers = tuple(
-            MarkerEstimate(int(k["id"]), float(k["size_m"]), _pose_from(k, f"markers[{i}]"),
-                           _cov_from(k["covariance"], f"markers[{i}].covariance"))
+            MarkerEstimate(
+                int(k["id"]),
+                float(k["size_m"]),
+                _pose_from(k, f"markers[{i}]"),
+                _cov_from(k["covariance"], f"markers[{i}].covariance"),
+            )
             for i, k in enumerate(o["markers"])
         )
-        return MapEstimate(int(o["origin_id"]), str(o["dictionary"]), markers, int(o["map_version"]),
-                           bool(o["anchored_at_origin"]))
+        return MapEstimate(
+            int(o["origin_id"]), str(o["dictionary"]), markers, int(o["map_version"]), bool(o["anchored_at_origin"])
+        )
     except (KeyError, TypeError, ValueError) as e:
         raise DecodeError(f"tellonav.map: missing or bad field: {e}") from e
 
 
 def encode_detections(drone: str, frame: FrameDetections) -> bytes:
-    return _dump({
-        "schema": "tellonav.detections", "version": VERSION, "drone": drone, "stamp_ns": int(frame.stamp_ns),
-        "image_size": [int(frame.image_size[0]), int(frame.image_size[1])],
-        "markers": [
-            {"id": int(d.marker_id), "size_m": float(d.size_m),
-             "corners_px": [[float(x), float(y)] for x, y in np.asarray(d.corners_px).reshape(4, 2)]}
-            for d in frame.detections
-        ],
-        "rejected_near_border": [int(i) for i in frame.rejected_near_border],
-    })
+    return _dump(
+        {
+            "schema": "tellonav.detections",
+            "version": VERSION,
+            "drone": drone,
+            "stamp_ns": int(frame.stamp_ns),
+            "image_size": [int(frame.image_size[0]), int(frame.image_size[1])],
+            "markers": [
+                {
+                    "id": int(d.marker_id),
+                    "size_m": float(d.size_m),
+                    "corners_px": [[float(x), float(y)] for x, y in np.asarray(d.corners_px).reshape(4, 2)],
+                }
+                for d in frame.detections
+            ],
+            "rejected_near_border": [int(i) for i in frame.rejected_near_border],
+        }
+    )
 
 
 def decode_detections(data: bytes) -> dict[str, Any]:
@@ -177,12 +210,22 @@ def encode_health(h: Health) -> bytes:
     def fin(v: float | None) -> float | None:
         return None if v is None or not math.isfinite(v) else float(v)
 
-    return _dump({
-        "schema": "tellonav.health", "version": VERSION, "drone": h.drone, "stamp_ns": int(h.stamp_ns),
-        "status": h.status, "message": h.message, "frames": h.frames, "frames_localised": h.frames_localised,
-        "latency_ms_median": fin(h.latency_ms_median), "latency_ms_p99": fin(h.latency_ms_p99),
-        "video_fps": fin(h.video_fps), "state_age_s": fin(h.state_age_s),
-    })
+    return _dump(
+        {
+            "schema": "tellonav.health",
+            "version": VERSION,
+            "drone": h.drone,
+            "stamp_ns": int(h.stamp_ns),
+            "status": h.status,
+            "message": h.message,
+            "frames": h.frames,
+            "frames_localised": h.frames_localised,
+            "latency_ms_median": fin(h.latency_ms_median),
+            "latency_ms_p99": fin(h.latency_ms_p99),
+            "video_fps": fin(h.video_fps),
+            "state_age_s": fin(h.state_age_s),
+        }
+    )
 
 
 def decode_health(data: bytes) -> Health:
@@ -190,7 +233,11 @@ def decode_health(data: bytes) -> Health:
     try:
         nan = float("nan")
         return Health(
-            str(o["drone"]), int(o["stamp_ns"]), str(o["status"]), str(o["message"]), int(o["frames"]),
+            str(o["drone"]),
+            int(o["stamp_ns"]),
+            str(o["status"]),
+            str(o["message"]),
+            int(o["frames"]),
             int(o["frames_localised"]),
             nan if o["latency_ms_median"] is None else float(o["latency_ms_median"]),
             nan if o["latency_ms_p99"] is None else float(o["latency_ms_p99"]),

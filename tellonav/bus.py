@@ -48,5 +48,6 @@ def open_session(config: BusConfig):  # -> zenoh.Session
     try:
         return zenoh.open(c)
     except Exception as e:  # zenoh raises its own ZError for a port in use or a bad endpoint
-        raise ConfigError(f"cannot open zenoh session (listen={list(config.listen)}, "
-                          f"connect={list(config.connect)}): {e}") from e
+        raise ConfigError(
+            f"cannot open zenoh session (listen={list(config.listen)}, connect={list(config.connect)}): {e}"
+        ) from e

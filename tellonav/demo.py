@@ -33,8 +33,17 @@ REPO = Path(__file__).resolve().parents[1]
 # thesis course 2 from the start pose (0, -1.2) facing +y: along the markers, turning right at the corners
 # so that the markers stay ahead of the 10.5-degree-down camera, then back towards marker 1.
 SCRIPT_THESIS2 = (
-    "takeoff", "down 40", "speed 30", "forward 360", "cw 90", "forward 180", "cw 90", "forward 240",
-    "cw 90", "forward 120", "land",
+    "takeoff",
+    "down 40",
+    "speed 30",
+    "forward 360",
+    "cw 90",
+    "forward 180",
+    "cw 90",
+    "forward 240",
+    "cw 90",
+    "forward 120",
+    "land",
 )
 
 
@@ -56,9 +65,27 @@ def run(args: argparse.Namespace) -> int:
     print(f"demo: simulated Tello on 127.0.0.1 flying '{course.name}' ({len(course.markers)} markers)")
     with SimServer(course, camera, SimConfig(address="127.0.0.1", cmd_port=8889)) as sim:
         slam = subprocess.Popen(
-            [sys.executable, "-m", "tellonav.cli", "slam", "--drone", "127.0.0.1", "--cmd-port", "9200",
-             "--local-ip", "127.0.0.1", "--name", "demo", "--listen", args.zenoh, "--floor", "--log",
-             str(log_path), "--camera", args.camera],
+            [
+                sys.executable,
+                "-m",
+                "tellonav.cli",
+                "slam",
+                "--drone",
+                "127.0.0.1",
+                "--cmd-port",
+                "9200",
+                "--local-ip",
+                "127.0.0.1",
+                "--name",
+                "demo",
+                "--listen",
+                args.zenoh,
+                "--floor",
+                "--log",
+                str(log_path),
+                "--camera",
+                args.camera,
+            ],
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
         try:
@@ -102,14 +129,19 @@ def _fly(args: argparse.Namespace, course: Course, sim: SimServer, slam: subproc
         finally:
             stop.set()
             channel.close()
-        maps = [wire.decode_map(r.ok.payload.to_bytes()) for r in session.get("tellonav/demo/map", timeout=3.0)
-                if r.ok is not None]
+        maps = [
+            wire.decode_map(r.ok.payload.to_bytes())
+            for r in session.get("tellonav/demo/map", timeout=3.0)
+            if r.ok is not None
+        ]
     if not maps:
         raise TellonavError("the SLAM service published no map")
     _print_map(course, maps[0])
     if errors:
-        print(f"demo: body position error against the simulator's truth over {len(errors)} poses: "
-              f"median {100 * np.median(errors):.1f} cm, 90th percentile {100 * np.percentile(errors, 90):.1f} cm")
+        print(
+            f"demo: body position error against the simulator's truth over {len(errors)} poses: "
+            f"median {100 * np.median(errors):.1f} cm, 90th percentile {100 * np.percentile(errors, 90):.1f} cm"
+        )
     slam.send_signal(signal.SIGTERM)
     slam.wait(20)
     print(f"demo: flight log {log_path} — inspect with: tellonav log info {log_path}")
@@ -125,10 +157,12 @@ def _report(sim, latest: dict, stop: threading.Event) -> None:
             continue
         est = msg.estimate
         age_s = (time.monotonic_ns() - est.stamp_ns) / 1e9 if est.stamp_ns > 1e15 else float("nan")
-        print(f"demo:   truth x={truth.t[0]:+.2f} y={truth.t[1]:+.2f} z={truth.t[2]:.2f}  "
-              f"slam x={est.world_T_body.t[0]:+.2f} y={est.world_T_body.t[1]:+.2f} z={est.world_T_body.t[2]:.2f} "
-              f"yaw={math.degrees(est.world_T_body.rpy()[2]):+.0f}°  markers {list(est.markers_seen)}  "
-              f"latency {msg.latency_ms:.0f} ms" + ("" if math.isnan(age_s) else f" age {age_s:.2f} s"))
+        print(
+            f"demo:   truth x={truth.t[0]:+.2f} y={truth.t[1]:+.2f} z={truth.t[2]:.2f}  "
+            f"slam x={est.world_T_body.t[0]:+.2f} y={est.world_T_body.t[1]:+.2f} z={est.world_T_body.t[2]:.2f} "
+            f"yaw={math.degrees(est.world_T_body.rpy()[2]):+.0f}°  markers {list(est.markers_seen)}  "
+            f"latency {msg.latency_ms:.0f} ms" + ("" if math.isnan(age_s) else f" age {age_s:.2f} s")
+        )
 
 
 def _print_map(course, m) -> None:

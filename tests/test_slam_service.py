@@ -41,8 +41,9 @@ def free_udp_port(ip: str = "127.0.0.1") -> int:
 
 
 def tellonav(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "tellonav.cli", *args], cwd=REPO,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "tellonav.cli", *args], cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"}, **kw
+    )
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
@@ -84,13 +85,28 @@ def test_replay_publishes_pose_map_health_and_liveliness(wall_log, tmp_path):
     out = tmp_path / "estimates.mcap"
     poses: list[wire.PoseMessage] = []
     health: list[wire.Health] = []
-    proc = tellonav("slam", "--replay", str(log_path), "--realtime", "--origin-mount", "wall", "--name", "r1",
-                    "--listen", endpoint, "--log", str(out), stderr=subprocess.PIPE, text=True)
+    proc = tellonav(
+        "slam",
+        "--replay",
+        str(log_path),
+        "--realtime",
+        "--origin-mount",
+        "wall",
+        "--name",
+        "r1",
+        "--listen",
+        endpoint,
+        "--log",
+        str(out),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         with open_session(BusConfig(connect=(endpoint,))) as s:
             s.declare_subscriber("tellonav/r1/pose", lambda m: poses.append(wire.decode_pose(m.payload.to_bytes())))
-            s.declare_subscriber("tellonav/r1/health",
-                                 lambda m: health.append(wire.decode_health(m.payload.to_bytes())))
+            s.declare_subscriber(
+                "tellonav/r1/health", lambda m: health.append(wire.decode_health(m.payload.to_bytes()))
+            )
             alive = []
             deadline = time.monotonic() + 60  # start-up imports gtsam and OpenCV
             while not alive and time.monotonic() < deadline:
@@ -130,19 +146,54 @@ def test_live_against_simulator_process(tmp_path):
     ip = "127.0.0.9"
     state_port, video_port, cmd_port = free_udp_port(), free_udp_port(), free_udp_port(ip)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    sim = tellonav("sim", "--course", "config/courses/walls.yaml", "--address", ip, "--cmd-port", str(cmd_port),
-                   "--state-port", str(state_port), "--video-port", str(video_port), "--seed", "3",
-                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sim = tellonav(
+        "sim",
+        "--course",
+        "config/courses/walls.yaml",
+        "--address",
+        ip,
+        "--cmd-port",
+        str(cmd_port),
+        "--state-port",
+        str(state_port),
+        "--video-port",
+        str(video_port),
+        "--seed",
+        "3",
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     slam = None
     poses: list[wire.PoseMessage] = []
     try:
         _wait_for_line(sim, "serving", 60)
-        slam = tellonav("slam", "--drone", ip, "--drone-port", str(cmd_port), "--local-ip", "127.0.0.1", "--cmd-port", str(free_udp_port()),
-                        "--state-port", str(state_port), "--video-port", str(video_port), "--origin-mount", "wall",
-                        "--name", "live1", "--listen", endpoint, "--no-log", stderr=subprocess.PIPE, text=True)
+        slam = tellonav(
+            "slam",
+            "--drone",
+            ip,
+            "--drone-port",
+            str(cmd_port),
+            "--local-ip",
+            "127.0.0.1",
+            "--cmd-port",
+            str(free_udp_port()),
+            "--state-port",
+            str(state_port),
+            "--video-port",
+            str(video_port),
+            "--origin-mount",
+            "wall",
+            "--name",
+            "live1",
+            "--listen",
+            endpoint,
+            "--no-log",
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         with open_session(BusConfig(connect=(endpoint,))) as s:
-            s.declare_subscriber("tellonav/live1/pose",
-                                 lambda m: poses.append(wire.decode_pose(m.payload.to_bytes())))
+            s.declare_subscriber("tellonav/live1/pose", lambda m: poses.append(wire.decode_pose(m.payload.to_bytes())))
             states = []
             s.declare_subscriber("tellonav/live1/state", lambda m: states.append(m.payload.to_bytes()))
             deadline = time.monotonic() + 60  # start-up imports gtsam and OpenCV, then connects
@@ -159,9 +210,12 @@ def test_live_against_simulator_process(tmp_path):
                     time.sleep(0.2)
                 if len(poses) < 20:
                     slam.terminate()
-                    raise AssertionError(f"fewer than 20 poses after take-off; slam said: {slam.communicate(timeout=10)[1]}")
-                maps = [wire.decode_map(r.ok.payload.to_bytes()) for r in s.get("tellonav/live1/map", timeout=5.0)
-                        if r.ok]
+                    raise AssertionError(
+                        f"fewer than 20 poses after take-off; slam said: {slam.communicate(timeout=10)[1]}"
+                    )
+                maps = [
+                    wire.decode_map(r.ok.payload.to_bytes()) for r in s.get("tellonav/live1/map", timeout=5.0) if r.ok
+                ]
                 hover = poses[-1].estimate.world_T_body
                 ch.send("land", timeout_s=15)
             finally:

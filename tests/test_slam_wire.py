@@ -34,8 +34,13 @@ def test_pose_round_trip():
 
 def test_map_round_trip():
     rng = np.random.default_rng(8)
-    m = MapEstimate(1, "DICT_7X7_100", (MarkerEstimate(1, 0.0957, _T(rng), _cov(rng)),
-                                        MarkerEstimate(7, 0.2, _T(rng), _cov(rng))), 4, False)
+    m = MapEstimate(
+        1,
+        "DICT_7X7_100",
+        (MarkerEstimate(1, 0.0957, _T(rng), _cov(rng)), MarkerEstimate(7, 0.2, _T(rng), _cov(rng))),
+        4,
+        False,
+    )
     out = wire.decode_map(wire.encode_map("d", m))
     assert out.ids == (1, 7) and out.version == 4 and not out.anchored_at_origin
     assert np.allclose(out.marker(7).world_T_marker.matrix(), m.marker(7).world_T_marker.matrix())
