@@ -35,9 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     src.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
     src.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
-    p.add_argument("--drone-port", type=int, default=8889, help="the drone's command port (default 8889)")
+    p.add_argument("--cmd-port", type=int, default=8889, help="the drone's command port (default 8889)")
     p.add_argument("--local-ip", default="0.0.0.0", help="local address for the drone's sockets")
-    p.add_argument("--cmd-port", type=int, default=8889, help="local port commands are sent from (default 8889)")
+    p.add_argument("--local-cmd-port", type=int, default=8889, help="local port commands are sent from (0: any)")
     p.add_argument("--state-port", type=int, default=8890, help="local port the state arrives on")
     p.add_argument("--video-port", type=int, default=11111, help="local port the video arrives on")
     p.add_argument("--camera", default=str(REPO_CONFIG / "cameras" / "tello.yaml"), metavar="CAMERA.yaml")
@@ -140,9 +140,9 @@ def _run_live(args: argparse.Namespace, service: SlamService, flight_log: Any, s
 
     config = TelloConfig(
         drone_ip=args.drone,
-        drone_cmd_port=args.drone_port,
+        drone_cmd_port=args.cmd_port,
         local_ip=args.local_ip,
-        local_cmd_port=args.cmd_port,
+        local_cmd_port=args.local_cmd_port,
         state_port=args.state_port,
         video_port=args.video_port,
     )
