@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from slam.detect import DetectorConfig, MarkerDetector
-from slam.inputs import AccessUnitDecoder
 from slam.types import FrameDetections, MarkerDetection
 from tellonav.camera import CameraModel, load_camera
 from tellonav.course import Course, load_course
@@ -22,6 +21,7 @@ from tellonav.geometry import Transform
 from tellonav.log import topics
 from tellonav.log.reader import open_log
 from tellonav.messages import AccessUnit, GroundTruth, TelloState
+from tellonav.tello.video import H264Decoder
 
 REPO = Path(__file__).resolve().parents[1]
 CACHE = REPO / "benchmarks" / ".cache"
@@ -73,7 +73,7 @@ def load_flight(name: str, course_path: str, log_path: Path, detector: DetectorC
     course = load_course(REPO / course_path)
     camera = load_camera(REPO / "config/cameras/tello.yaml")
     det = MarkerDetector(detector or DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m))
-    decoder = AccessUnitDecoder()
+    decoder = H264Decoder()
     truth: list[GroundTruth] = []
     images: list[tuple[int, np.ndarray, TelloState | None]] = []
     state: TelloState | None = None
@@ -85,8 +85,8 @@ def load_flight(name: str, course_path: str, log_path: Path, detector: DetectorC
             elif isinstance(p, GroundTruth):
                 truth.append(p)
             elif isinstance(p, AccessUnit):
-                for img in decoder.decode(p):
-                    images.append((p.stamp_ns, img, state))
+                for frame in decoder.decode(p):
+                    images.append((p.stamp_ns, frame.image, state))
     stamps = np.array([t.stamp_ns for t in truth])
     frames, states, truths = [], [], []
     for stamp, img, st in images:

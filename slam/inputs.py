@@ -220,39 +220,21 @@ def iter_video(path: Path, fps: float) -> Iterator[InputFrame]:
         raise InputError(f"{path}: the video contains no decodable picture")
 
 
-class AccessUnitDecoder:
-    """H.264 Annex-B access units -> BGR images. Units before the first decodable keyframe yield nothing."""
-
-    def __init__(self) -> None:
-        import av
-
-        self._av = av
-        self._ctx = av.CodecContext.create("h264", "r")
-        self.failed_units = 0
-
-    def decode(self, unit: AccessUnit) -> list[np.ndarray]:
-        try:
-            frames = self._ctx.decode(self._av.Packet(unit.data))
-        except self._av.FFmpegError:
-            self.failed_units += 1  # e.g. P slices before the first SPS/PPS/IDR
-            return []
-        return [f.to_ndarray(format="bgr24") for f in frames]
-
-
 def iter_log(path: Path) -> Iterator[InputFrame]:
     """Video frames and state packets of a flight log, in log-time order."""
     from tellonav.log import topics
     from tellonav.log.reader import open_log
+    from tellonav.tello.video import H264Decoder
 
-    decoder = AccessUnitDecoder()
+    decoder = H264Decoder()  # the driver's: same keyframe resync rules as a live flight
     pictures = 0
     with open_log(path) as log:
         for msg in log.messages([topics.VIDEO, topics.STATE]):
             payload = msg.payload
             if isinstance(payload, AccessUnit):
-                for img in decoder.decode(payload):
+                for frame in decoder.decode(payload):
                     pictures += 1
-                    yield InputFrame(payload.stamp_ns, image=img)
+                    yield InputFrame(payload.stamp_ns, image=frame.image)
             elif isinstance(payload, TelloState):
                 yield InputFrame(payload.stamp_ns, state=payload)
     if pictures == 0:

@@ -13,7 +13,6 @@ import pytest
 
 from slam.detect import DetectorConfig, MarkerDetector
 from slam.inputs import (
-    AccessUnitDecoder,
     open_input,
     parse_detections_csv,
     parse_marker_sizes,
@@ -25,6 +24,7 @@ from tellonav.errors import InputError
 from tellonav.geometry import Transform, rot_x, rot_y
 from tellonav.markers import aruco_dictionary, marker_corners
 from tellonav.messages import AccessUnit, TelloState
+from tellonav.tello.video import H264Decoder
 
 # --- a planar scene rendered through a known homography ---------------------------------------------
 
@@ -261,11 +261,11 @@ def test_flight_log_without_video_and_not_a_log(tmp_path: Path) -> None:
         list(open_input(fake))
 
 
-def test_access_unit_decoder_skips_units_before_a_keyframe() -> None:
+def test_log_video_decoder_skips_units_before_a_keyframe() -> None:
     units = encode_h264([render(view(k))[0] for k in range(3)])
-    dec = AccessUnitDecoder()
+    dec = H264Decoder()  # what iter_log decodes flight-log video with
     assert dec.decode(AccessUnit(0, units[2], False)) == []  # a P slice with no SPS/PPS yet
-    assert dec.failed_units == 1
+    assert not dec.stats().saw_picture
     assert len(dec.decode(AccessUnit(1, units[0], True))) == 1
 
 
