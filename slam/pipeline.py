@@ -46,7 +46,9 @@ class SlamPipeline:
         if method == "isam2":
             self.estimator: MarkerSlam | ChainSlam = MarkerSlam(camera, estimator)
         else:
-            chain = ChainConfig(origin_mount=estimator.origin_mount, dictionary=estimator.dictionary)
+            chain = ChainConfig(
+                origin_id=estimator.origin_id, origin_mount=estimator.origin_mount, dictionary=estimator.dictionary
+            )
             self.estimator = ChainSlam(camera, chain)
         self._map_version_published = -1
         self.state: TelloState | None = None
