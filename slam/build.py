@@ -96,6 +96,7 @@ class BuildSummary:
     detections: Mapping[int, int]  # id -> detections kept by the detector
     detections_unused: Mapping[int, int]  # id -> detections the estimator did not use (e.g. flip rejection)
     rejected_near_border: Mapping[int, int]  # id -> dropped by the detector's border rule
+    rejected_by_estimator: Mapping[int, Mapping[str, int]]  # id -> reason (REJECTION_REASONS) -> frames
     marker_position_sigma_m: Mapping[int, float]
     reprojection_rms_px: float  # over every corner used, against the final map and trajectory
     reprojection_max_px: float
@@ -125,6 +126,9 @@ class BuildSummary:
         if self.detections_unused:
             items = ", ".join(f"{k}: {v}" for k, v in sorted(self.detections_unused.items()))
             out.append(f"detections left out by the estimator (ambiguous pose / flip, inconsistent) (id: n): {items}")
+        for mid, reasons in sorted(self.rejected_by_estimator.items()):
+            items = ", ".join(f"{r}: {n}" for r, n in sorted(reasons.items()))
+            out.append(f"rejected by the estimator, marker {mid} (reason: frames): {items}")
         return out
 
 
@@ -144,8 +148,11 @@ def make_estimator(camera: CameraModel, config: BuildConfig):
             from slam.chain import ChainConfig, ChainSlam
         except ImportError as e:
             raise ConfigError(f"method 'chain' is not available: {e}") from e
-        # the thesis chain takes the first marker it sees as the origin (--origin does not apply)
-        return ChainSlam(camera, ChainConfig(origin_mount=config.origin_mount, dictionary=config.dictionary))
+        # the chain starts from the first marker it sees and re-expresses itself in --origin's frame
+        return ChainSlam(
+            camera,
+            ChainConfig(origin_id=config.origin_id, origin_mount=config.origin_mount, dictionary=config.dictionary),
+        )
     from slam.estimator import MarkerSlam
 
     return MarkerSlam(camera, config.estimator_config())
@@ -210,6 +217,9 @@ def build_map(
             online.append(pose)
         if progress is not None:
             progress(n_frames)
+    if n_frames == 1 and hasattr(estimator, "resolve_pending"):
+        # a single picture: no further view will ever confirm a pending marker, so map it from this one
+        estimator.resolve_pending()
     if n_frames == 0:
         raise InputError("the input has no pictures or detections")
     if not seen:
@@ -230,7 +240,12 @@ def build_map(
             f"markers were seen ({', '.join(map(str, sorted(seen)))}) but none could be mapped "
             "(every view ambiguous or inconsistent)"
         )
-    return _summarise(config.method, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets)
+    rejections: dict[int, dict[str, int]] = defaultdict(dict)
+    for (mid, reason), n in sorted(getattr(estimator, "rejections", {}).items()):
+        rejections[mid][reason] = n
+    return _summarise(
+        config.method, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
+    )
 
 
 def _summarise(
@@ -242,6 +257,7 @@ def _summarise(
     seen: Counter[int],
     border: Counter[int],
     state_packets: int,
+    rejections: Mapping[int, Mapping[str, int]] | None = None,
 ) -> BuildResult:
     by_stamp = {f.stamp_ns: f for f in per_frame}
     mapped = {m.marker_id: m for m in map_estimate.markers}
@@ -284,6 +300,7 @@ def _summarise(
         detections=dict(seen),
         detections_unused=dict(unused),
         rejected_near_border=dict(border),
+        rejected_by_estimator=dict(rejections or {}),
         marker_position_sigma_m={m.marker_id: m.position_sigma_m for m in map_estimate.markers},
         reprojection_rms_px=rms,
         reprojection_max_px=worst,

@@ -98,6 +98,9 @@ class EstimatorConfig:
     anchor_sigma: float = 1e-4  # rad and m: the anchor marker's prior
     max_reprojection_px: float = 4.0  # a mapped marker worse than this in PnP is left out of the frame
     ambiguity_ratio: float = 1.5  # undecided after confirm_max_views: summed err(rival)/err(best) above this
+    single_view_ratio: float = 3.0  # one view settles a new marker when err(rival)/err(best) exceeds this
+    structure_agree_deg: float = 5.0  # ... or when its normal is this close to a co-visible marker's / gravity
+    structure_reject_deg: float = 15.0  # ... and the rival's is farther than this
     confirm_views: int = 3  # views a new non-floor marker's candidate must agree across
     confirm_angle_deg: float = 10.0  # two views agree on a marker within this rotation ...
     confirm_distance_frac: float = 0.05  # ... and this fraction of the camera-to-marker range (>= 3 cm)
@@ -138,6 +141,7 @@ class _Frame:
     state: TelloState | None
     internal_T_cam: Transform | None = None
     used_ids: tuple[int, ...] = ()
+    keyframe_index: int | None = None
 
 
 @dataclass
@@ -162,6 +166,9 @@ class _View:
     poses: list[Transform]
     errs: list[float]
     range_m: float
+    frame_index: int = -1
+    detection: MarkerDetection | None = None
+    covisible: tuple[int, ...] = ()
 
 
 @dataclass
@@ -316,6 +323,7 @@ class MarkerSlam:
         isam_ms = 0.0
         if keyframe:
             internal_T_cam, cov_cam = self._add_keyframe(internal_T_cam, loc.used, new, state)
+            rec.keyframe_index = len(self._keyframes) - 1
         used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
@@ -469,6 +477,7 @@ class MarkerSlam:
             if d.marker_id not in self._in_graph
             and ((d.marker_id in used) if d.marker_id in self._markers else self.keep_mapping)
         ]
+        covisible = [i for i in used if i in self._markers]
         out = []
         for d in candidates:
             if d.marker_id in self._markers:  # anchor or prior-map marker: its pose is known
@@ -485,13 +494,43 @@ class MarkerSlam:
                 else:
                     self._reject(d.marker_id, "not_on_floor")
             else:
-                chosen = self._confirm(d, poses, internal_T_cam)
+                chosen = self._confirm(d, poses, internal_T_cam, covisible)
             if chosen is not None:
                 out.append((d, chosen))
                 self._pending.pop(d.marker_id, None)
         return out
 
-    def _confirm(self, d: MarkerDetection, poses: list[Transform], internal_T_cam: Transform) -> Transform | None:
+    def _structure_deviation(self, internal_T_marker: Transform, covisible: list[int]) -> float:
+        """Radians from the candidate's normal to the nearest plausible one: a co-visible mapped marker's
+        normal (markers share floors and walls), world up (floor) or horizontal (wall)."""
+        n = internal_T_marker.R[:, 2]
+        devs = [math.acos(max(-1.0, min(1.0, float(n @ self._markers[i].R[:, 2])))) for i in covisible]
+        tilt = math.acos(max(-1.0, min(1.0, float(n @ _EZ))))
+        devs += [tilt, abs(tilt - math.pi / 2)]
+        return min(devs)
+
+    def _clear_in_one_view(self, poses: list[Transform], errs: list[float], covisible: list[int]) -> int | None:
+        """The candidate one view settles, or None. Clear by reprojection (the rival fits ``single_view_ratio``
+        times worse and above the noise), or by structure (it lies in a known plane / the gravity axes while
+        the rival does not) unless reprojection contradicts it; a scoring of evidence, never a rule that
+        every marker is on the floor."""
+        cfg = self.config
+        lo = int(np.argmin(errs))
+        if errs[1 - lo] > cfg.single_view_ratio * max(errs[lo], cfg.corner_sigma_px / 4):
+            return lo
+        devs = [self._structure_deviation(p, covisible) for p in poses]
+        s = int(np.argmin(devs))
+        if (
+            devs[s] < math.radians(cfg.structure_agree_deg)
+            and devs[1 - s] > math.radians(cfg.structure_reject_deg)
+            and errs[s] <= cfg.ambiguity_ratio * max(errs[1 - s], cfg.corner_sigma_px / 4)
+        ):
+            return s
+        return None
+
+    def _confirm(
+        self, d: MarkerDetection, poses: list[Transform], internal_T_cam: Transform, covisible: list[int]
+    ) -> Transform | None:
         """The new marker's ``internal_T_marker`` once a candidate is confirmed across views, else None."""
         cfg = self.config
         errs = [c.reprojection_error_px for c in d.candidates]
@@ -500,6 +539,9 @@ class MarkerSlam:
         tol_rad = math.radians(cfg.confirm_angle_deg)
         if len(poses) == 1 or poses[0].angle_to(poses[1]) < tol_rad:
             return poses[0]  # no real ambiguity
+        clear = self._clear_in_one_view(poses, errs, covisible)
+        if clear is not None:
+            return poses[clear]
         range_m = float(np.linalg.norm(poses[0].t - internal_T_cam.t))
         pend = self._pending.setdefault(d.marker_id, _Pending())
 
@@ -515,7 +557,7 @@ class MarkerSlam:
         best = max(range(2), key=lambda j: (len(agree[j]), -errs[j]))
         rival = 1 - best
         earlier = list(pend.views)
-        pend.views.append(_View(poses, errs, range_m))
+        pend.views.append(_View(poses, errs, range_m, len(self._frames) - 1, d, tuple(covisible)))
         if len(pend.views) > cfg.confirm_max_views:
             pend.views.pop(0)
         if len(agree[best]) < cfg.confirm_views - 1:
@@ -533,6 +575,59 @@ class MarkerSlam:
             return poses[lo]
         self._reject(d.marker_id, "ambiguous_flip")
         return None
+
+    @property
+    def pending_ids(self) -> tuple[int, ...]:
+        """Markers seen but not yet mapped (their IPPE candidate is not confirmed)."""
+        return tuple(sorted(self._pending))
+
+    def resolve_pending(self) -> tuple[int, ...]:
+        """Map every pending marker from the evidence there is: for input that will bring no further
+        view (a single photo). Per marker, its latest view's candidate that structure settles (see
+        ``_clear_in_one_view``), else the one with the lower reprojection error, enters, observed by that
+        view's keyframe (or a new one). Returns the ids added."""
+        added = []
+        for i in sorted(self._pending):
+            pend = self._pending[i]
+            if not pend.views or pend.views[-1].detection is None:
+                continue
+            v = pend.views[-1]
+            rec = self._frames[v.frame_index]
+            if rec.internal_T_cam is None:
+                continue
+            clear = self._clear_in_one_view(v.poses, v.errs, list(v.covisible))
+            chosen = v.poses[int(np.argmin(v.errs)) if clear is None else clear]
+            if rec.keyframe_index is not None:
+                self._observe_in_keyframe(rec.keyframe_index, v.detection, chosen)
+            else:
+                ids = set(rec.used_ids) & self._in_graph
+                used = [d for d in rec.detections.detections if d.marker_id in ids]
+                self._add_keyframe(rec.internal_T_cam, used, [(v.detection, chosen)], rec.state)
+                rec.keyframe_index = len(self._keyframes) - 1
+            rec.used_ids = tuple(sorted(set(rec.used_ids) | {i}))
+            added.append(i)
+        for i in added:
+            self._pending.pop(i, None)
+        return tuple(added)
+
+    def _observe_in_keyframe(self, k: int, d: MarkerDetection, internal_T_marker: Transform) -> None:
+        """Add a new marker observed by existing keyframe k (its corners as factors on C(k))."""
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        self._add_marker_to_graph(graph, values, d.marker_id, d.size_m, internal_T_marker)
+        n0 = graph.size()
+        gen = self._gen.get(d.marker_id, 0)
+        fx.add_corner_factors(
+            graph, fx.C(k), d.marker_id, self._gcam.measurements(d.corners_px), self._gcam.K, self._noise, gen
+        )
+        result = self._isam.update(graph, values)
+        indices = list(result.getNewFactorsIndices())
+        self._marker_factors.setdefault(d.marker_id, []).extend(indices[n0:])
+        self._markers[d.marker_id] = fx.from_pose3(self._isam.calculateEstimatePose3(self._mkey(d.marker_id))).inverse()
+        self._kf_of_marker.setdefault(d.marker_id, []).append(k)
+        self._keyframes[k].ids = self._keyframes[k].ids | {d.marker_id}
+        self._map_version += 1
+        self._map_cache = None
 
     def _check_suspects(self, stamp_ns: int, dets: list[MarkerDetection], used: set[int]) -> None:
         """Count consecutive frames each mapped marker fails reprojection; re-initialise persistent ones."""

@@ -48,9 +48,10 @@ def test_rendered_folder_builds_the_true_map_and_trajectory(frames_dir: Path, me
     assert len(result.trajectory) == N_VIEWS
     for k, pose in enumerate(result.trajectory):
         assert pose.stamp_ns == k * 100_000_000
-        # a narrow view of a small patch couples tilt and sideways shift (1 deg ~ 1.6 cm at 0.9 m)
+        # a narrow view of a small patch couples tilt and sideways shift (1 deg ~ 1.6 cm at 0.9 m); online,
+        # the first frame has only the anchor to go by (the others enter with it, free), hence 3 cm ~ 2 deg
         assert pose.world_T_cam.distance_to(view(k)) < (0.02 if method == "batch" else 0.03)
-        assert pose.world_T_cam.angle_to(view(k)) < math.radians(1.5)
+        assert pose.world_T_cam.angle_to(view(k)) < math.radians(1.5 if method == "batch" else 2.0)
     s = result.summary
     assert s.method == method and s.frames_total == N_VIEWS and s.frames_used == N_VIEWS
     assert s.frames_no_marker == 0 and s.rejected_near_border == {}

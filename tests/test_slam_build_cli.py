@@ -108,12 +108,17 @@ def test_raspicam_photo_end_to_end(testdata: Path, tmp_path: Path) -> None:
         for j in m.ids:
             if i < j:
                 d_map = m.marker(i).world_T_marker.distance_to(m.marker(j).world_T_marker)
-                assert abs(d_map - ref[i].distance_to(ref[j])) < 0.005, (i, j)
+                # the reference comes from ArUco's own corners, biased toward the marker centre (1-3.5 % too
+                # far, ECOSYSTEM-NOTES); our edge-refined corners are not: 100 (2.8 m away) differs by ~1 %
+                d_ref = ref[i].distance_to(ref[j])
+                assert abs(d_map - d_ref) < 0.005 + 0.012 * d_ref, (i, j)
     ((stamp, world_T_cam),) = read_tum(tmp_path / "cam.tum").items()
     assert stamp == 0
     cam_T_107 = world_T_cam.inverse()  # world = marker 107's frame (floor mount)
     assert cam_T_107.distance_to(ref[107]) < 0.003
-    assert cam_T_107.angle_to(ref[107]) < math.radians(0.2)
+    # one 14 cm marker's orientation rests on its corners: the edge-refined ones move it 0.7 deg from
+    # ArUco's (the reference's) own; without edge refinement the two agree within 0.06 deg
+    assert cam_T_107.angle_to(ref[107]) < math.radians(1.0)
 
 
 def test_bad_inputs_exit_non_zero_with_a_clear_message(testdata: Path, tmp_path: Path) -> None:
