@@ -1,6 +1,4 @@
-"""The driver against the real simulator (tellonav.sim) over loopback: two drones, video, flight, faults.
-
-Skips when the simulator package is not importable (it is another room's module)."""
+"""The driver against the real simulator (tellonav.sim) over loopback: two drones, video, flight, faults."""
 
 from __future__ import annotations
 
@@ -10,12 +8,11 @@ from pathlib import Path
 import pytest
 from test_tello_fakes import free_udp_port
 
+from tellonav.camera import load_camera
+from tellonav.course import load_course
 from tellonav.errors import TelloTimeout
+from tellonav.sim import server as sim_server
 from tellonav.tello.link import Tello, TelloConfig
-
-sim_server = pytest.importorskip("tellonav.sim.server")
-from tellonav.camera import load_camera  # noqa: E402
-from tellonav.course import load_course  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -60,6 +60,12 @@ class TelloConfig:
             raise ConfigError("TelloConfig: retries must be >= 0 and video_queue_size >= 1")
 
 
+def is_airborne(state: TelloState) -> bool:
+    """Flying, judged from state alone: the ToF sees the floor well below (a landed Tello reads 0.1 m)
+    or the height above the take-off point is clearly positive."""
+    return state.tof_m > 0.3 or state.height_m > 0.2
+
+
 class Tello:
     """One Tello. Opening binds the sockets and starts the state and video receivers; ``connect()``
     enters SDK mode. Use as a context manager, or call ``close()``.
@@ -76,6 +82,7 @@ class Tello:
     ) -> None:
         self.config = cfg = config or TelloConfig()
         self._observer = observer
+        self._clock = clock
         source_ip = None if cfg.accept_state_from_any else cfg.drone_ip
         opened: list[CommandChannel | StateReceiver | VideoReceiver] = []
         try:
@@ -223,11 +230,33 @@ class Tello:
 
     # ---------------------------------------------------------------- control (each sent exactly once)
 
-    def takeoff(self) -> None:
-        self.send("takeoff")
+    def takeoff(self, attempts: int = 3) -> None:
+        """Take off, making sure of it without ever taking off twice.
 
-    def land(self) -> None:
-        self.send("land")
+        A lost ``ok`` and a lost ``takeoff`` look alike from here; the state stream tells them apart.
+        After a timeout the drone is either airborne (its ``ok`` was lost: done) or verifiably still on
+        the ground seconds after the command (the command was lost: only then is it sent again).
+        """
+        self._verified("takeoff", attempts, airborne=True)
+
+    def land(self, attempts: int = 3) -> None:
+        """Land, sending ``land`` again only when the state shows the drone still flying after a timeout."""
+        self._verified("land", attempts, airborne=False)
+
+    def _verified(self, command: str, attempts: int, airborne: bool) -> None:
+        for attempt in range(1, attempts + 1):
+            try:
+                self.send(command)
+                return
+            except TelloTimeout:
+                # a state from after the timeout, so it shows the command's effect if it arrived
+                state = self._state.wait_state(1.0, after_stamp_ns=self._clock())
+                if state is None:
+                    raise  # blind: without state, a second send could repeat the movement
+                if is_airborne(state) == airborne:
+                    return
+                if attempt == attempts:
+                    raise
 
     def emergency(self) -> None:
         """Stop the motors now. Sent without waiting for the command lock or a reply, so a command in
