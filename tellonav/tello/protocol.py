@@ -83,17 +83,36 @@ def looks_like_value(reply: str) -> bool:
     return bool(_VALUE_RE.match(reply) or _RANGE_RE.match(reply) or _KV_RE.match(reply))
 
 
+# The shape of each read's answer on a real Tello (units as measured: 15dm, 801mm, 11s, 58~62C,
+# 100.0, 87). The protocol has no sequence numbers, so a stale duplicate of one read's answer can
+# only be told from the next read's answer by its shape.
+_QUERY_SHAPES: dict[str, re.Pattern[str]] = {
+    "battery?": re.compile(r"^\s*\d{1,3}\s*$"),
+    "height?": re.compile(r"^\s*-?\d+(\.\d*)?\s*(dm|cm|mm|m)\s*$"),
+    "tof?": re.compile(r"^\s*-?\d+(\.\d*)?\s*(mm|cm|dm|m)\s*$"),
+    "time?": re.compile(r"^\s*\d+(\.\d*)?\s*s\s*$"),
+    "temp?": _RANGE_RE,
+    "speed?": re.compile(r"^\s*\d+\.\d*\s*$"),
+    "attitude?": re.compile(r"^\s*pitch\s*:", re.IGNORECASE),
+    "acceleration?": re.compile(r"^\s*agx\s*:", re.IGNORECASE),
+}
+
+
 def reply_plausible(command: str, reply: str) -> bool:
     """Whether ``reply`` can be the answer to ``command`` (used to discard stale replies).
 
-    A read never answers ``ok``; a control command never answers with a bare value. An error reply is
-    plausible for either. Serial numbers and ``sdk?`` answers are free text, so a read accepts any
+    A read never answers ``ok`` and, where the Tello's answer has a known shape (``_QUERY_SHAPES``),
+    must have that shape; a control command never answers with a bare value. An error reply is
+    plausible for either. Serial numbers and ``sdk?`` answers are free text, so those reads accept any
     non-``ok`` text.
     """
     kind = classify_reply(reply)
     if kind is ReplyKind.ERROR:
         return True
     if is_query(command):
+        shape = _QUERY_SHAPES.get(command.strip().lower())
+        if shape is not None:
+            return bool(shape.match(reply))
         return kind is not ReplyKind.OK
     return not looks_like_value(reply)
 
