@@ -9,6 +9,7 @@ The flight is recorded once by ``tellonav sim record`` into benchmarks/.cache (s
 from __future__ import annotations
 
 import argparse
+import math
 import subprocess
 import sys
 import time
@@ -23,7 +24,7 @@ CACHE = REPO / "benchmarks" / ".cache"
 def long_path(minutes: float) -> Path:
     """loop16's waypoints repeated until the flight lasts ``minutes`` (at its ~71 s per lap)."""
     base = yaml.safe_load((REPO / "config/paths/loop16.yaml").read_text())
-    laps = max(1, round(minutes * 60 / 71))
+    laps = max(1, math.ceil(minutes * 60 / 71))
     plan = dict(base)
     plan["waypoints"] = base["waypoints"] * laps
     out = CACHE / f"loop16-x{laps}.yaml"
@@ -42,7 +43,9 @@ def main() -> int:
     if not log.exists():
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "tellonav.cli", "sim", "record", "--course", "config/courses/loop16.yaml",
-                        "--path", str(path), "--seed", "1", "--out", str(log), "--quiet"], check=True, cwd=REPO)
+                        "--path", str(path), "--seed", "1", "--out", str(log), "--quiet",
+                        # a real Tello flies ~13 min on a full battery; the simulator's default is 10
+                        "--battery", "100", "--flight-minutes", "13"], check=True, cwd=REPO)
         print(f"recorded {log.name} in {time.perf_counter() - t0:.0f} s")
     out_map, out_tum = CACHE / "long-map.yaml", CACHE / "long.tum"
     t0 = time.perf_counter()

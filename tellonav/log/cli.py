@@ -268,6 +268,8 @@ def configure_sim_record(p: argparse.ArgumentParser) -> None:
     p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
     p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
     p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
+    p.add_argument("--flight-minutes", type=float, default=10.0,
+                   help="how long a full battery hovers (the drone auto-lands at 10 %%)")
     p.add_argument(
         "--background-scale",
         type=int,
@@ -302,7 +304,7 @@ def run_sim_record(args: argparse.Namespace) -> int:
     flight = ScriptedFlight(
         course,
         plan,
-        DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery),
+        DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery, flight_minutes=args.flight_minutes),
         FlightOptions(fps=args.fps),
     )
     renderer = Renderer(
