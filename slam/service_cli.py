@@ -18,6 +18,7 @@ from slam.service import SlamPublisher, SlamService, live_source, open_bus, repl
 from tellonav.bus import DEFAULT_ENDPOINT
 from tellonav.camera import load_camera
 from tellonav.errors import ConfigError
+from tellonav.tello.cli import add_link_arguments, link_config_from_args
 
 REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
 
@@ -29,17 +30,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Localise the drone against ArUco markers with iSAM2 and publish over zenoh "
         "(tellonav/<name>/pose, map, detections, state, health).",
     )
-    src = p.add_argument_group("source (one of)")
-    src.add_argument(
-        "--drone", metavar="ADDR", help="the drone's IP: the simulator (127.0.0.1) or a real Tello (192.168.10.1)"
-    )
-    src.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
-    src.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
-    p.add_argument("--cmd-port", type=int, default=8889, help="the drone's command port (default 8889)")
-    p.add_argument("--local-ip", default="0.0.0.0", help="local address for the drone's sockets")
-    p.add_argument("--local-cmd-port", type=int, default=8889, help="local port commands are sent from (0: any)")
-    p.add_argument("--state-port", type=int, default=8890, help="local port the state arrives on")
-    p.add_argument("--video-port", type=int, default=11111, help="local port the video arrives on")
+    # the source: --drone ADDR (with its ports) or --replay LOG
+    add_link_arguments(p, drone_required=True)
+    p.add_argument("--replay", metavar="LOG", help="replay a flight log instead of a drone")
+    p.add_argument("--realtime", action="store_true", help="with --replay: pace frames by their stamps")
     p.add_argument("--camera", default=str(REPO_CONFIG / "cameras" / "tello.yaml"), metavar="CAMERA.yaml")
     p.add_argument("--dictionary", default="DICT_7X7_100")
     p.add_argument("--marker-size", type=float, default=0.0957, metavar="M")
@@ -136,17 +130,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_live(args: argparse.Namespace, service: SlamService, flight_log: Any, stop: threading.Event) -> None:
-    from tellonav.tello.link import Tello, TelloConfig
+    from tellonav.tello.link import Tello
 
-    config = TelloConfig(
-        drone_ip=args.drone,
-        drone_cmd_port=args.cmd_port,
-        local_ip=args.local_ip,
-        local_cmd_port=args.local_cmd_port,
-        state_port=args.state_port,
-        video_port=args.video_port,
-    )
-    with Tello(config, observer=flight_log) as tello:
+    with Tello(link_config_from_args(args), observer=flight_log) as tello:
         tello.connect()
         tello.streamon()
         service.run(live_source(tello, stop), stop)

@@ -158,15 +158,9 @@ def default_log_path(now_utc: dt.datetime | None = None) -> Path:
 
 
 def _add_record_arguments(p: argparse.ArgumentParser) -> None:
-    from tellonav.tello.link import TelloConfig
+    from tellonav.tello.cli import add_link_arguments
 
-    d = TelloConfig()
-    p.add_argument("--drone", default=d.drone_ip, help=f"drone IP (default {d.drone_ip}, the real Tello)")
-    p.add_argument("--cmd-port", type=int, default=d.drone_cmd_port, help="drone command port")
-    p.add_argument("--local-ip", default=d.local_ip, help="local address to bind")
-    p.add_argument("--local-cmd-port", type=int, default=d.local_cmd_port, help="local command port (0: any)")
-    p.add_argument("--state-port", type=int, default=d.state_port, help="local port receiving state")
-    p.add_argument("--video-port", type=int, default=d.video_port, help="local port receiving video")
+    add_link_arguments(p)
     p.add_argument("--out", help="log file (default logs/<UTC date-time>.mcap)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--no-video", action="store_true", help="do not send streamon")
@@ -195,18 +189,12 @@ class _StopFlag:
 
 def run_record(args: argparse.Namespace) -> int:
     from tellonav.log.writer import FlightLogWriter
-    from tellonav.tello.link import Tello, TelloConfig
+    from tellonav.tello.cli import link_config_from_args
+    from tellonav.tello.link import Tello
 
     if args.duration is not None and not args.duration > 0:
         raise LogError(f"--duration must be > 0, got {args.duration}")
-    cfg = TelloConfig(
-        drone_ip=args.drone,
-        drone_cmd_port=args.cmd_port,
-        local_ip=args.local_ip,
-        local_cmd_port=args.local_cmd_port,
-        state_port=args.state_port,
-        video_port=args.video_port,
-    )
+    cfg = link_config_from_args(args)
     out = Path(args.out) if args.out else default_log_path()
     started = time.monotonic()
     with _StopFlag() as stop, FlightLogWriter.open(out) as writer:

@@ -14,28 +14,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="connect to a Tello and print its battery, state and SDK version",
         description="Connect to a Tello (real or simulated), print battery, state and SDK, and exit.",
     )
+    add_link_arguments(p)
+    p.add_argument("--timeout", type=float, default=TelloConfig().query_timeout_s, help="per-attempt reply timeout, s")
+    p.set_defaults(func=run_status)
+
+
+def add_link_arguments(p: argparse.ArgumentParser, drone_required: bool = False) -> None:
+    """The drone's address and every local port, as ``status``, ``record`` and ``slam`` take them."""
     d = TelloConfig()
-    p.add_argument("--drone", default=d.drone_ip, help=f"drone IP (default {d.drone_ip}, the real Tello)")
+    if drone_required:
+        p.add_argument("--drone", help="drone IP: the simulator (127.0.0.x) or a real Tello (192.168.10.1)")
+    else:
+        p.add_argument("--drone", default=d.drone_ip, help=f"drone IP (default {d.drone_ip}, the real Tello)")
     p.add_argument("--cmd-port", type=int, default=d.drone_cmd_port, help="drone command port")
     p.add_argument("--local-ip", default=d.local_ip, help="local address to bind")
     p.add_argument("--local-cmd-port", type=int, default=d.local_cmd_port, help="local command port (0: any)")
     p.add_argument("--state-port", type=int, default=d.state_port, help="local port receiving state")
     p.add_argument("--video-port", type=int, default=d.video_port, help="local port receiving video")
-    p.add_argument("--timeout", type=float, default=d.query_timeout_s, help="per-attempt reply timeout, s")
-    p.set_defaults(func=run_status)
 
 
-def run_status(args: argparse.Namespace) -> int:
-    cfg = TelloConfig(
+def link_config_from_args(args: argparse.Namespace, **overrides: object) -> TelloConfig:
+    """The TelloConfig that :func:`add_link_arguments`' options describe."""
+    fields: dict[str, object] = dict(
         drone_ip=args.drone,
         drone_cmd_port=args.cmd_port,
         local_ip=args.local_ip,
         local_cmd_port=args.local_cmd_port,
         state_port=args.state_port,
         video_port=args.video_port,
-        query_timeout_s=args.timeout,
-        connect_state_timeout_s=max(args.timeout, 1.0),
     )
+    return TelloConfig(**{**fields, **overrides})
+
+
+def run_status(args: argparse.Namespace) -> int:
+    cfg = link_config_from_args(args, query_timeout_s=args.timeout, connect_state_timeout_s=max(args.timeout, 1.0))
     with Tello(cfg) as tello:
         s = tello.connect()
         battery = tello.query_battery()
