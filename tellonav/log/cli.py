@@ -246,18 +246,9 @@ def configure_sim_record(p: argparse.ArgumentParser) -> None:
     p.add_argument("--course", required=True, help="course YAML (config/courses/...)")
     p.add_argument("--path", required=True, help="waypoint YAML (config/paths/...)")
     p.add_argument("--out", required=True, help="log file to write")
-    p.add_argument("--seed", type=int, default=0, help="seed of wobble, sensor and image noise")
-    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
-    p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version of the state packets")
-    p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
-    p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
-    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
-    p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
-    p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
-    p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
-    p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
-    p.add_argument("--flight-minutes", type=float, default=10.0,
-                   help="how long a full battery hovers (the drone auto-lands at 10 %%)")
+    from tellonav.sim.cli import add_drone_arguments
+
+    add_drone_arguments(p)
     p.add_argument(
         "--background-scale",
         type=int,
@@ -279,9 +270,9 @@ def run_sim_record(args: argparse.Namespace) -> int:
     from tellonav.log.scripted import CommandEvent, FlightOptions, FrameEvent, ScriptedFlight, StateEvent, TruthEvent
     from tellonav.log.writer import FlightLogWriter
     from tellonav.messages import AccessUnit
-    from tellonav.sim.drone import DroneConfig
+    from tellonav.sim.cli import drone_config_from_args, render_options_from_args
     from tellonav.sim.encode import H264Encoder
-    from tellonav.sim.render import Renderer, RenderOptions
+    from tellonav.sim.render import Renderer
     from tellonav.tello.state import StateParseError, parse_state
 
     course = load_course(args.course)
@@ -292,20 +283,13 @@ def run_sim_record(args: argparse.Namespace) -> int:
     flight = ScriptedFlight(
         course,
         plan,
-        DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery, flight_minutes=args.flight_minutes),
+        drone_config_from_args(args),
         FlightOptions(fps=args.fps),
     )
     renderer = Renderer(
         course,
         camera,
-        RenderOptions(
-            noise_sigma=args.noise,
-            blur_sigma_px=args.blur,
-            motion_blur_px=args.motion_blur,
-            exposure_gain=args.exposure,
-            background_scale=args.background_scale,
-            supersample=args.supersample,
-        ),
+        render_options_from_args(args, background_scale=args.background_scale, supersample=args.supersample),
     )
     encoder = H264Encoder(width, height, args.fps, args.keyframe_interval)
     rng = np.random.default_rng([args.seed, 0x11D0])  # the image-noise stream, as the UDP simulator seeds it

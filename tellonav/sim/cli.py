@@ -21,6 +21,8 @@ from tellonav.errors import ConfigError
 from tellonav.messages import GroundTruth, LinkObserver
 
 if TYPE_CHECKING:
+    from tellonav.sim.drone import DroneConfig
+    from tellonav.sim.render import RenderOptions
     from tellonav.sim.server import SimConfig, SimServer
 
 _sim_subparsers: argparse._SubParsersAction | None = None
@@ -59,49 +61,67 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         configure(_sim_subparsers.add_parser(name, **kw))  # type: ignore[arg-type]
 
 
+def add_drone_arguments(p: argparse.ArgumentParser) -> None:
+    """The simulated drone itself and its video: shared by ``sim`` and ``sim record``."""
+    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
+    p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version to speak")
+    p.add_argument("--seed", type=int, default=0, help="seed of wobble, noise and faults")
+    p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
+    p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
+    p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
+    p.add_argument("--flight-minutes", type=float, default=10.0,
+                   help="how long a full battery hovers (the drone auto-lands at 10 %%)")
+    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
+    p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
+    p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
+    p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
+
+
+def drone_config_from_args(args: argparse.Namespace) -> DroneConfig:
+    from tellonav.sim.drone import DroneConfig
+
+    return DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery,
+                       flight_minutes=args.flight_minutes)
+
+
+def render_options_from_args(args: argparse.Namespace, **overrides: object) -> RenderOptions:
+    from tellonav.sim.render import RenderOptions
+
+    return RenderOptions(**{**dict(noise_sigma=args.noise, blur_sigma_px=args.blur, motion_blur_px=args.motion_blur,
+                                   exposure_gain=args.exposure), **overrides})
+
+
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     """The serving options (also usable by other subcommands that build a :class:`SimConfig`)."""
     p.add_argument("--course", help="course YAML (config/courses/...); required to serve")
-    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
+    add_drone_arguments(p)
     p.add_argument("--address", default="127.0.0.1", help="loopback address to serve on (127.0.0.2... for more drones)")
     p.add_argument("--cmd-port", type=int, default=8889, help="command port (0: any free port)")
     p.add_argument("--state-port", type=int, default=8890, help="port state packets are sent to")
     p.add_argument("--video-port", type=int, default=11111, help="port video packets are sent to")
-    p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version to speak")
-    p.add_argument("--seed", type=int, default=0, help="seed of wobble, noise and faults")
     p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
-    p.add_argument("--keyframe-interval", type=int, default=30, help="frames between H.264 keyframes")
     p.add_argument("--video-latency-s", type=float, default=0.0, help="video delay (a real Tello: 1.5-2 s)")
-    p.add_argument("--battery", type=float, default=87.0, help="battery at start, percent")
     p.add_argument("--loss", default="0", help="loss probability: P for every channel, or "
                    "command=P,reply=P,state=P,video=P")
     p.add_argument("--stray-prob", type=float, default=0.0, help="probability of a stray 0xCC packet per state packet")
     p.add_argument("--late-prob", type=float, default=0.0, help="probability a reply is late")
     p.add_argument("--late-ms", type=float, default=0.0, help="how late a late reply is")
     p.add_argument("--double-prob", type=float, default=0.0, help="probability a reply is sent twice")
-    p.add_argument("--noise", type=float, default=2.0, help="image noise sigma, grey levels")
-    p.add_argument("--blur", type=float, default=0.0, help="gaussian blur sigma, pixels")
-    p.add_argument("--motion-blur", type=float, default=0.0, help="motion blur streak length, pixels")
-    p.add_argument("--exposure", type=float, default=1.0, help="exposure gain")
     p.add_argument("--truth-csv", help="write the ground truth here: stamp_ns,x,y,z,qx,qy,qz,qw (world_T_body)")
     p.add_argument("--truth-hz", type=float, default=20.0, help="ground-truth rate, simulated Hz")
 
 
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
     """Build the :class:`SimConfig` the serving options describe."""
-    from tellonav.sim.drone import DroneConfig
     from tellonav.sim.faults import FaultConfig, parse_loss
-    from tellonav.sim.render import RenderOptions
     from tellonav.sim.server import SimConfig
 
     faults = FaultConfig(seed=args.seed, stray_state_prob=args.stray_prob, reply_late_prob=args.late_prob,
                          reply_late_ms=args.late_ms, reply_double_prob=args.double_prob, **parse_loss(args.loss))
-    render = RenderOptions(noise_sigma=args.noise, blur_sigma_px=args.blur, motion_blur_px=args.motion_blur,
-                           exposure_gain=args.exposure)
+    render = render_options_from_args(args)
     return SimConfig(
         address=args.address, cmd_port=args.cmd_port, state_port=args.state_port, video_port=args.video_port,
-        drone=DroneConfig(sdk=args.sdk, seed=args.seed, battery_start_pct=args.battery),
+        drone=drone_config_from_args(args),
         time_scale=args.time_scale, fps=args.fps, keyframe_interval=args.keyframe_interval,
         video_latency_s=args.video_latency_s, render_options=render, faults=faults,
         ground_truth_hz=args.truth_hz,
