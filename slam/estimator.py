@@ -105,7 +105,10 @@ class EstimatorConfig:
     confirm_angle_deg: float = 10.0  # two views agree on a marker within this rotation ...
     confirm_distance_frac: float = 0.05  # ... and this fraction of the camera-to-marker range (>= 3 cm)
     confirm_max_views: int = 12  # pending views kept per marker
-    suspect_frames: int = 15  # consecutive reprojection failures that re-initialise a mapped marker
+    suspect_frames: int = 5  # consecutive reprojection failures that re-initialise a mapped marker
+    track_pending: bool = True  # with no mapped marker in view, a pending marker's candidate may give the pose
+    track_pending_deg: float = 15.0  # ... when it is this close to the last pose's rotation ...
+    track_pending_m: float = 0.3  # ... and position
     floor_tolerance_deg: float = 25.0  # a new floor marker's z must be this close to world up
     gravity_weight_px_per_deg: float = 0.5
     motion_weight_px_per_deg: float = 0.2
@@ -314,7 +317,7 @@ class MarkerSlam:
             self._anchor(dets, up_cam)
         loc = self._localise(frame.stamp_ns, dets, up_cam)
         if loc is None:
-            return None
+            return self._track_on_pending(rec, dets, up_cam)
         internal_T_cam = loc.internal_T_cam
         self._check_suspects(frame.stamp_ns, dets, {d.marker_id for d in loc.used})
         new = self._new_markers(dets, internal_T_cam, {d.marker_id for d in loc.used})
@@ -324,6 +327,7 @@ class MarkerSlam:
         if keyframe:
             internal_T_cam, cov_cam = self._add_keyframe(internal_T_cam, loc.used, new, state)
             rec.keyframe_index = len(self._keyframes) - 1
+            self._check_keyframe_residuals(frame.stamp_ns, rec.keyframe_index, loc.used, new)
         used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
@@ -343,6 +347,70 @@ class MarkerSlam:
             reprojection_rms_px=loc.rms_px,
             extra={"isam_ms": isam_ms},
         )
+
+    def _pose_estimate(
+        self,
+        stamp_ns: int,
+        internal_T_cam: Transform,
+        cov_cam: np.ndarray,
+        used: tuple[int, ...],
+        keyframe: bool,
+        rms_px: float,
+    ) -> PoseEstimate:
+        world_T_cam = self.world_T_internal() * internal_T_cam
+        A = adjoint(self.camera.body_T_cam)
+        return PoseEstimate(
+            stamp_ns=stamp_ns,
+            world_T_body=world_T_cam * self.camera.body_T_cam.inverse(),
+            world_T_cam=world_T_cam,
+            covariance_body=A @ cov_cam @ A.T,
+            covariance_cam=cov_cam,
+            markers_seen=used,
+            keyframe=keyframe,
+            reprojection_rms_px=rms_px,
+            extra={"isam_ms": 0.0},
+        )
+
+    def _track_on_pending(
+        self, rec: _Frame, dets: list[MarkerDetection], up_cam: np.ndarray | None
+    ) -> PoseEstimate | None:
+        """No mapped marker localises the frame: keep tracking on a pending (not yet mapped) marker.
+
+        Each pending marker's latest-view candidates (``internal_T_marker``) with this frame's candidates
+        give camera hypotheses; the best (reprojection + gravity + motion) is used if it is within
+        ``track_pending_deg`` / ``track_pending_m`` of the last pose. Nothing is added to the map and no
+        view is counted for confirmation (the pose comes from the marker itself)."""
+        cfg = self.config
+        stamp_ns = rec.detections.stamp_ns
+        if not cfg.track_pending or self._last is None or not 0 <= stamp_ns - self._last[0] <= cfg.recent_ns:
+            return None
+        last = self._last[1]
+        best: tuple[float, Transform, np.ndarray, np.ndarray] | None = None
+        for d in dets:
+            pend = self._pending.get(d.marker_id)
+            if pend is None or not pend.views:
+                continue
+            for internal_T_marker in pend.views[-1].poses:
+                wp = internal_T_marker.apply(marker_corners(d.size_m))
+                for c in d.candidates:
+                    h = internal_T_marker * c.cam_T_marker.inverse()
+                    if h.angle_to(last) > math.radians(cfg.track_pending_deg):
+                        continue
+                    if float(np.linalg.norm(h.t - last.t)) > cfg.track_pending_m:
+                        continue
+                    cost = self._hypothesis_cost(h, wp, d.corners_px, up_cam, last)
+                    if best is None or cost < best[0]:
+                        best = (cost, h, wp, d.corners_px)
+        if best is None:
+            return None
+        internal_T_cam, cov = self._refine(best[1], best[2], best[3], up_cam)
+        px = reprojection_px(self.camera, internal_T_cam.inverse(), best[2])
+        rms = float(np.sqrt(np.mean(np.sum((px - best[3]) ** 2, axis=1))))
+        if rms > cfg.max_reprojection_px:
+            return None
+        rec.internal_T_cam = internal_T_cam
+        self._last = (stamp_ns, internal_T_cam)
+        return self._pose_estimate(stamp_ns, internal_T_cam, cov, (), False, rms)
 
     # ---------------------------------------------------------------------------------------------
     def _up_cam(self, state: TelloState | None) -> np.ndarray | None:
@@ -565,7 +633,12 @@ class MarkerSlam:
             return None
         if len(agree[best]) >= len(agree[rival]) + 2:
             return poses[best]  # the rival moved with the viewpoint
-        # Otherwise the summed reprojection errors decide (the wrong solution fits systematically worse).
+        if len(pend.views) < cfg.confirm_max_views:
+            # both still fit every view: a small viewpoint change moves the wrong one little, wait
+            self._reject(d.marker_id, "waiting_for_views")
+            return None
+        # A hovering camera never tells them apart: the summed reprojection errors decide (the wrong
+        # solution fits systematically worse).
         sums = [
             errs[c] + sum(v.errs[j] for v, j in zip(earlier, matches[c], strict=True) if j is not None)
             for c in range(2)
@@ -628,6 +701,39 @@ class MarkerSlam:
         self._keyframes[k].ids = self._keyframes[k].ids | {d.marker_id}
         self._map_version += 1
         self._map_cache = None
+
+    def _check_keyframe_residuals(
+        self,
+        stamp_ns: int,
+        k: int,
+        used: list[MarkerDetection],
+        new: list[tuple[MarkerDetection, Transform]],
+    ) -> None:
+        """After keyframe k's update: a marker whose corners it reprojects worse than
+        ``max_reprojection_px`` while the other markers fit is a flip that got in; re-initialise it now."""
+        observed = {d.marker_id: d for d in used} | {d.marker_id: d for d, _ in new}
+        if len(observed) < 2:
+            return
+        cam_T_int = fx.from_pose3(self._isam.calculateEstimatePose3(fx.C(k))).inverse()
+        rms: dict[int, float] = {}
+        for i, d in observed.items():
+            wp = (
+                fx.from_pose3(self._isam.calculateEstimatePose3(self._mkey(i)))
+                .inverse()
+                .apply(marker_corners(d.size_m))
+            )
+            if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
+                rms[i] = math.inf
+                continue
+            px = reprojection_px(self.camera, cam_T_int, wp)
+            rms[i] = float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1))))
+        thr = self.config.max_reprojection_px
+        good = [i for i, r in rms.items() if r <= thr]
+        if not good:
+            return
+        for i, r in rms.items():
+            if r > thr and i != self._anchor_id and i not in self._prior_cov and i in self._in_graph:
+                self._reinitialise(stamp_ns, i)
 
     def _check_suspects(self, stamp_ns: int, dets: list[MarkerDetection], used: set[int]) -> None:
         """Count consecutive frames each mapped marker fails reprojection; re-initialise persistent ones."""

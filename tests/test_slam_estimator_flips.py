@@ -85,9 +85,10 @@ def test_a_marker_seen_in_one_ambiguous_view_waits_for_confirmation():
         slam.update(fd, state_for(w, fd.stamp_ns))
     m = slam.current_map()
     assert 5 in m.ids and slam.pending_ids == ()
-    # the right solution (the wrong one is > 15 deg off); one small marker at 1.1 m: a few mm, ~2 deg
-    assert m.marker(5).world_T_marker.angle_to(TILTED) < math.radians(3.0)
-    assert m.marker(5).world_T_marker.distance_to(TILTED) < 0.015
+    # the right solution entered (the wrong one is > 15 deg off), and never needed re-initialising
+    assert m.marker(5).world_T_marker.angle_to(TILTED) < math.radians(1.0)
+    assert m.marker(5).world_T_marker.distance_to(TILTED) < 0.01
+    assert slam.reinitialised == ()
     waited = slam.rejections[(5, "waiting_for_views")]
     assert 2 <= waited < 40
     assert all(reason in REJECTION_REASONS for _, reason in slam.rejections)
