@@ -17,19 +17,29 @@ Design (why):
   Jacobian (map uncertainty not included).
 - IPPE ambiguity: the camera hypothesis of each (marker, candidate) pair is scored by how well it explains
   every mapped marker in view, by agreement with gravity (state roll/pitch) and with the last pose.
-  A new marker's candidate must lie flat on the floor (if ``floor``); without ``floor`` it must be
-  CONFIRMED by several localised views: each view gives both candidates as ``internal_T_marker``; the
-  right solution stays put while the wrong one moves with the viewpoint, so a candidate enters once it
-  agrees (``confirm_angle_deg`` and ``confirm_distance_frac`` of the range) with at least
-  ``confirm_views - 1`` earlier views AND at least one of those views rules the rival out. A hovering
-  camera cannot tell them apart: after ``confirm_max_views`` undecided views the candidate whose matching
-  reprojection errors sum lower by ``ambiguity_ratio`` wins, otherwise the marker keeps waiting.
-  Candidates within ``confirm_angle_deg`` of each other, or whose rival reprojects worse than
-  ``max_reprojection_px``, are not ambiguous and enter at once.
-- After the fact: a mapped marker that PnP leaves out (reprojection above ``max_reprojection_px`` while
-  the other markers localise the frame) ``suspect_frames`` frames in a row is taken for a flip that got
-  in: its corner factors are removed from iSAM2 (its old variables stay, held by a weak prior), it gets a
-  new key generation and re-enters through confirmation. Counted as ``suspect_flip``.
+  A new marker's candidate must lie flat on the floor (if ``floor``). Without ``floor``, ONE view settles
+  it when the evidence is clear: the rival reprojects ``single_view_ratio`` times worse, or (structure,
+  a scoring term, not a rule: markers may be on floors, walls or anywhere) the candidate's normal is
+  within ``structure_agree_deg`` of a co-visible mapped marker's normal, of world up or of horizontal
+  while the rival's is farther than ``structure_reject_deg`` and reprojection does not contradict it.
+  Otherwise it must be CONFIRMED by several localised views: each view gives both candidates as
+  ``internal_T_marker``; the right solution stays put while the wrong one moves with the viewpoint, so a
+  candidate enters once it agrees (``confirm_angle_deg`` and ``confirm_distance_frac`` of the range) with
+  at least ``confirm_views - 1`` earlier views AND at least two more views than the rival does. While
+  both fit every view (a small viewpoint change moves the wrong one little) the marker waits; only after
+  ``confirm_max_views`` such views does the candidate whose matching reprojection errors sum lower by
+  ``ambiguity_ratio`` win. Candidates within ``confirm_angle_deg`` of each other, or whose rival
+  reprojects worse than ``max_reprojection_px``, are not ambiguous and enter at once.
+  ``resolve_pending`` maps what is still pending from its latest view (for a single photo, where no
+  further view will come).
+- Pending markers never cost tracking: a frame with no mapped marker in view is localised on a pending
+  marker's candidate when it agrees with the last pose (``track_pending_deg`` / ``track_pending_m``);
+  the pose is returned (``markers_seen`` empty) but nothing is added and no confirmation view counted.
+- After the fact: right after each keyframe update, a marker whose corners that keyframe reprojects worse
+  than ``max_reprojection_px`` while another marker fits, or a mapped marker that PnP leaves out
+  ``suspect_frames`` frames in a row, is taken for a flip that got in: its corner factors are removed
+  from iSAM2 (its old variables stay, held by a weak prior), it gets a new key generation and re-enters
+  through confirmation. Counted as ``suspect_flip``.
 - ``rejections`` counts, per ``(marker_id, reason)``, every frame in which a detection was not used
   (reasons in ``REJECTION_REASONS``), for the offline summary.
 - Optional factors: ``AttitudeFactorPose3`` (gravity from the state's roll/pitch) and a ToF height prior
@@ -72,7 +82,7 @@ REJECTION_REASONS: dict[str, str] = {
     "not_on_floor": "new marker held back (floor): neither IPPE candidate lies flat on the floor",
     "reprojection": "mapped marker left out of a frame: PnP reprojection above max_reprojection_px",
     "size_mismatch": "detection's marker size differs from the mapped marker's",
-    "suspect_flip": "mapped marker re-initialised: it failed reprojection suspect_frames frames in a row",
+    "suspect_flip": "mapped marker re-initialised: a keyframe or suspect_frames frames in a row reprojected it badly",
 }
 
 

@@ -165,3 +165,24 @@ def test_chain_origin_id_re_expresses_the_chain_in_the_origins_frame():
     at_identity = [me.marker_id for me in m77.markers if me.world_T_marker.distance_to(Transform.identity()) < 1e-9]
     assert len(at_identity) == 1 and at_identity[0] in first_ids
     assert m77.marker(1).world_T_marker.distance_to(Transform.identity()) > 0.5  # not re-expressed
+
+
+def test_tracking_goes_on_with_only_a_pending_marker_in_view():
+    rng = np.random.default_rng(6)
+    (w,) = _tilted_views(1)
+    # hovering: the two candidates of 5 fit every (identical) view, so 5 stays pending
+    frames = [_tilted_frame(w, (k + 1) * 33_000_000, rng, flip=True) for k in range(10)]
+    slam = MarkerSlam(CAM, EstimatorConfig())
+    for fd in frames[:5]:
+        assert slam.update(fd, state_for(w, fd.stamp_ns)) is not None
+    assert slam.pending_ids == (5,)
+    for fd in frames[5:]:  # marker 1 leaves the view
+        only5 = FrameDetections(fd.stamp_ns, fd.image_size, fd.detections[1:])
+        e = slam.update(only5, state_for(w, fd.stamp_ns))
+        assert e is not None and e.markers_seen == ()
+        assert e.world_T_cam.distance_to(w) < 0.02 and e.world_T_cam.angle_to(w) < math.radians(1.5)
+    assert 5 not in slam.current_map().ids  # used for the pose, not added
+    off = MarkerSlam(CAM, EstimatorConfig(track_pending=False))
+    for fd in frames[:5]:
+        off.update(fd, state_for(w, fd.stamp_ns))
+    assert off.update(FrameDetections(frames[5].stamp_ns, frames[5].image_size, frames[5].detections[1:])) is None
