@@ -98,7 +98,7 @@ class EstimatorConfig:
     keyframe_translation_m: float = 0.15
     keyframe_rotation_deg: float = 10.0
     use_attitude: bool = True
-    attitude_sigma_rad: float = 0.03
+    attitude_sigma_rad: float = 0.01  # the Tello reports whole degrees (0.29 deg std) plus IMU error
     use_tof: bool = False
     tof_sigma_m: float = 0.03
     floor: bool = False
