@@ -978,7 +978,10 @@ class MarkerSlam:
                     self._noise,
                     self._gen.get(d.marker_id, 0),
                 )
-            self._state_factors(graph, key, rec.state)
+            if rec.keyframe_index is not None:
+                # consecutive readings share the whole-degree rounding and the IMU's bias: one per
+                # keyframe, as online, rather than 30 a second counted as independent
+                self._state_factors(graph, key, rec.state)
             frames.append((n, rec))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations)
