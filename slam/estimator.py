@@ -498,7 +498,7 @@ class MarkerSlam:
             if not bad.any() or bad.all():
                 break
             used = [d for d, b in zip(used, bad, strict=True) if not b]
-        if bad.all():
+        if bad.all() or not (np.all(np.isfinite(internal_T_cam.matrix())) and np.all(np.isfinite(cov))):
             return None
         used_ids = {d.marker_id for d in used}
         for d in known:
@@ -539,6 +539,11 @@ class MarkerSlam:
                 H = H + ig * Jg.T @ Jg
                 g = g + ig * Jg.T @ rg
             dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+            if not np.all(np.isfinite(dx)):
+                break  # a degenerate view (e.g. one marker edge-on): keep the last finite pose
+            # Undamped Gauss-Newton can overshoot from a poor hypothesis: cap each step.
+            step = max(np.linalg.norm(dx[:3]) / 0.3, np.linalg.norm(dx[3:]) / 0.5, 1.0)
+            dx = dx / step
             T = Transform(T.R @ so3_exp(dx[:3]), T.t + T.R @ dx[3:])
             if np.linalg.norm(dx) < 1e-7:
                 break
