@@ -17,7 +17,7 @@ from typing import TextIO
 
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
 from slam.export import FORMATS, export_map
-from slam.inputs import LOG_SUFFIXES, image_files, input_kind, open_input, parse_marker_sizes
+from slam.inputs import LOG_SUFFIXES, detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
 from slam.mapfile import load_map, save_map
 from tellonav.camera import load_camera
 from tellonav.errors import ConfigError, InputError
@@ -164,7 +164,11 @@ def run_build(args: argparse.Namespace) -> int:
     )
     camera = load_camera(args.camera)
     path = Path(args.input)
-    frames = open_input(path, fps=config.fps, camera=camera, detector_config=config.detector_config())
+    frames = detect_ahead(
+        open_input(path, fps=config.fps, camera=camera, detector_config=config.detector_config()),
+        camera,
+        config.detector_config(),
+    )
     total = None if args.quiet else _estimated_frames(path)
     tty = sys.stderr.isatty()
     show = not args.quiet and (tty or (total or 0) > PROGRESS_MIN_FRAMES or path.suffix.lower() in LOG_SUFFIXES)

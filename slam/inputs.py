@@ -18,7 +18,7 @@ edge (:func:`open_input`).
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -294,3 +294,51 @@ def open_input(
     if camera is None:
         raise InputError(f"{p}: a detections CSV needs the camera (to compute marker poses)")
     return iter_csv(p, camera, detector_config)
+
+
+def detect_ahead(
+    frames: Iterable[InputFrame],
+    camera: CameraModel,
+    detector_config: object,
+    workers: int = 2,
+    ahead: int = 16,
+) -> Iterator[InputFrame]:
+    """The frames of ``frames``, in order, with their markers already detected on ``workers`` threads.
+
+    Decoding (PyAV) and detection (OpenCV) release the GIL, so this runs them beside the estimator the
+    caller drives: on two cores a long video builds nearly twice as fast. Frames that carry no image, or
+    already carry detections, pass through. Each worker has its own detector.
+    """
+    import threading
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from slam.build import _check_image_size
+    from slam.detect import MarkerDetector
+
+    local = threading.local()
+    sized: list[CameraModel] = []
+
+    def detect(item: InputFrame) -> InputFrame:
+        det = getattr(local, "detector", None)
+        if det is None:
+            det = local.detector = MarkerDetector(detector_config)  # type: ignore[arg-type]
+        return InputFrame(item.stamp_ns, item.image, det.detect(item.image, sized[0], item.stamp_ns), item.state)
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="detect") as pool:
+        queue: deque = deque()
+        for item in frames:
+            if item.image is not None and item.detections is None:
+                if not sized:
+                    sized.append(_check_image_size(camera, item.image))
+                elif item.image.shape[:2] != (sized[0].height, sized[0].width):
+                    _check_image_size(sized[0], item.image)  # raises with the sizes in the message
+                queue.append(pool.submit(detect, item))
+            else:
+                queue.append(item)
+            while len(queue) > ahead:
+                head = queue.popleft()
+                yield head if isinstance(head, InputFrame) else head.result()
+        while queue:
+            head = queue.popleft()
+            yield head if isinstance(head, InputFrame) else head.result()
