@@ -230,7 +230,7 @@ def build_map(
         trajectory = online
     else:
         try:
-            map_estimate, trajectory = estimator.batch_optimize()
+            map_estimate, trajectory = estimator.batch_optimize(frame_covariances=False)  # TUM has none
         except EstimatorError:
             if not online:
                 raise

@@ -938,10 +938,14 @@ class MarkerSlam:
 
     # ---------------------------------------------------------------------------------------------
     def batch_optimize(
-        self, max_iterations: int = 100, covariances: bool = True
+        self, max_iterations: int = 100, covariances: bool = True, frame_covariances: bool = True
     ) -> tuple[MapEstimate, list[PoseEstimate]]:
         """Levenberg-Marquardt over every localised frame and every mapped marker, from the incremental
-        solution. Returns the map and one PoseEstimate per localised frame (in input order)."""
+        solution. Returns the map and one PoseEstimate per localised frame (in input order).
+
+        ``frame_covariances=False`` leaves the frames' covariances NaN: each costs a marginal of the full
+        graph (milliseconds apiece), which dominates a long flight's build, and a trajectory file does
+        not carry them. Marker covariances (``covariances``) are few and always worth computing."""
         if not self._in_graph:
             raise EstimatorError("batch_optimize: no marker has been mapped yet")
         cfg = self.config
@@ -1010,7 +1014,11 @@ class MarkerSlam:
         poses = []
         for n, rec in frames:
             iTc = fx.from_pose3(result.atPose3(fx.F(n)))
-            cov = np.asarray(marg.marginalCovariance(fx.F(n))) if marg else np.full((6, 6), np.nan)
+            cov = (
+                np.asarray(marg.marginalCovariance(fx.F(n)))
+                if marg is not None and frame_covariances
+                else np.full((6, 6), np.nan)
+            )
             wTc = W * iTc
             poses.append(
                 PoseEstimate(
