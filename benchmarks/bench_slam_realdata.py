@@ -39,6 +39,7 @@ def raspicam() -> None:
     fd = MarkerDetector(DetectorConfig(dictionary="DICT_5X5_1000", marker_size_m=0.14)).detect(img, cam, 0)
     slam = MarkerSlam(cam, EstimatorConfig(origin_id=107, dictionary="DICT_5X5_1000"))
     est = slam.update(fd)
+    slam.resolve_pending()  # one photo: no later view will confirm a pending marker (as map build does)
     m = slam.current_map()
     print(f"raspicam_frame.jpg: {len(fd.detections)} markers used, border rule dropped {list(fd.rejected_near_border)}")
     print("   id   map: translation err (% of range)  angle (deg)   raw best IPPE: translation %  angle")
