@@ -7,7 +7,7 @@ Flights are rendered once by ``tellonav sim record`` (cached in benchmarks/.cach
 extra seeded Gaussian noise (``--noise-px``) so single-frame marker poses scatter like the thesis's
 (about ±5 cm at a metre); the script measures and prints that scatter. ATE is the RMSE of world_T_cam
 positions against the truth, in the course's world frame (marker 1's), without alignment.
-Writes docs/corridor_error.png (error marker by marker).
+Writes docs/corridor_error_noise<N>px.png (error marker by marker).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def report(r: dict[str, object]) -> None:
                   f" (max {max_cm:.2f}), orientation mean {mean_deg:.2f}°")
 
 
-def corridor_figures(r: dict[str, object], course) -> None:
+def corridor_figures(r: dict[str, object], course, noise_px: float) -> None:
     ids = [m.marker_id for m in course.markers]
     ours, chain = r["map_batch"], r["map_chain"]
     heights = [abs(ours.marker(i).world_T_marker.t[2]) for i in ids if i in ours.ids]
@@ -149,11 +149,12 @@ def corridor_figures(r: dict[str, object], course) -> None:
             label=label,
         )
     ax.set_xlabel("marker along the corridor")
-    ax.set_ylabel("position error (cm)")
-    ax.set_title("30-marker corridor: error marker by marker")
+    ax.set_ylabel("position error (cm, log scale)")
+    ax.set_yscale("log")
+    ax.set_title(f"30-marker corridor, extra corner noise {noise_px:g} px: error marker by marker")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    out = REPO / "docs" / "corridor_error.png"
+    out = REPO / "docs" / f"corridor_error_noise{noise_px:g}px.png"
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     print(f"   plot: {out}")
@@ -179,7 +180,7 @@ def main() -> int:
         r = run(name, flight, frames, floor=(name == "corridor30"))
         report(r)
         if name == "corridor30":
-            corridor_figures(r, flight.course)
+            corridor_figures(r, flight.course, args.noise_px)
     return 0
 
 
