@@ -1,9 +1,11 @@
 """``tellonav demo``: the whole system on the simulator, as a newcomer first sees it.
 
 It serves a simulated Tello on 127.0.0.1 (in this process, so the demo can compare with the truth),
-starts ``tellonav slam`` as its own process against it, flies a scripted course with the driver's SDK
-moves, shows the SLAM's pose live beside the simulator's truth, then prints the map it built against
-the course and where the flight log is. Until the controller arrives the flight is scripted, open loop.
+starts ``tellonav slam`` as its own process against it, flies the course's scripted path
+(``config/paths/thesis2.yaml``) with the driver's rc stream, shows the SLAM's pose live beside the
+simulator's truth, then prints the map it built against the course and where the flight log is.
+Until the controller arrives, the rc sticks are steered by the simulator's truth, as a motion-capture
+system would steer them: the SLAM is watched, not yet trusted with the flight.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from tellonav.bus import BusConfig, open_session
 from tellonav.camera import load_camera
 from tellonav.course import Course, load_course
 from tellonav.errors import TellonavError
+from tellonav.log.flightplan import Reference, TrackingGains, load_flight_plan, track
 from tellonav.sim.server import SimConfig, SimServer
 from tellonav.tello.commands import CommandChannel
+from tellonav.tello.rc import RcSender
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,6 +54,7 @@ SCRIPT_THESIS2 = (
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="fly a simulated course with live SLAM (what `make demo` runs)")
     p.add_argument("--course", default=str(REPO / "config/courses/thesis2.yaml"))
+    p.add_argument("--path", default=str(REPO / "config/paths/thesis2.yaml"), help="waypoints to fly")
     p.add_argument("--camera", default=str(REPO / "config/cameras/tello.yaml"))
     p.add_argument("--log", default="", help="flight log of the SLAM service (default logs/demo-<time>.mcap)")
     p.add_argument("--seed", type=int, default=1)
@@ -72,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
                 "slam",
                 "--drone",
                 "127.0.0.1",
-                "--cmd-port",
+                "--local-cmd-port",
                 "9200",
                 "--local-ip",
                 "127.0.0.1",
@@ -115,19 +120,33 @@ def _fly(args: argparse.Namespace, course: Course, sim: SimServer, slam: subproc
         while not list(session.liveliness().get("tellonav/demo/alive/**", timeout=1.0)):
             if slam.poll() is not None or time.monotonic() > deadline:
                 raise TellonavError("the SLAM service did not come up (see its messages above)")
-        print("demo: SLAM service is up; flying the scripted course (open loop, SDK moves)")
+        plan = load_flight_plan(args.path)
+        print(f"demo: SLAM service is up; flying {Path(args.path).name} with rc (steered by the simulator's truth)")
         channel = CommandChannel("127.0.0.1", 8889, ("127.0.0.1", 9201))
+        rc = RcSender(channel.send_no_reply, 20.0, 0.5)
         stop = threading.Event()
         reporter = threading.Thread(target=_report, args=(sim, latest, stop), daemon=True)
         try:
             channel.send("command")
             reporter.start()
-            for cmd in SCRIPT_THESIS2:
-                print(f"demo: > {cmd}")
-                channel.send(cmd, timeout_s=30.0)
+            print("demo: > takeoff")
+            channel.send("takeoff", timeout_s=30.0)
+            start = sim.ground_truth().world_T_body
+            reference = Reference(plan, start.t, start.rpy()[2])
+            print(f"demo: > rc along {len(plan.waypoints)} waypoints ({reference.duration_s:.0f} s)")
+            t0 = time.monotonic()
+            rc.start()
+            while (t := time.monotonic() - t0) < reference.duration_s + 2.0:
+                sticks = track(reference.sample(t), sim.ground_truth().world_T_body, TrackingGains())
+                rc.set(sticks.lr / 100, sticks.fb / 100, sticks.ud / 100, sticks.yaw / 100)
+                time.sleep(0.05)
+            rc.close()
+            print("demo: > land")
+            channel.send("land", timeout_s=30.0)
             time.sleep(1.0)
         finally:
             stop.set()
+            rc.close()
             channel.close()
         maps = [
             wire.decode_map(r.ok.payload.to_bytes())
