@@ -55,7 +55,7 @@ class Recorder(LinkObserver):
 def test_default_config_is_the_real_tello_but_only_as_a_default() -> None:
     c = TelloConfig()
     assert (c.drone_ip, c.drone_cmd_port, c.local_cmd_port, c.state_port, c.video_port) == (
-        "192.168.10.1", 8889, 8889, 8890, 11111,
+        "192.168.10.1", 8889, 0, 8890, 11111,
     )  # fmt: skip
     assert c.command_timeout_s == 7.0 and c.query_timeout_s < c.command_timeout_s
     with pytest.raises(ConfigError):

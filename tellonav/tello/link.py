@@ -35,7 +35,7 @@ class TelloConfig:
     drone_ip: str = "192.168.10.1"  # the real Tello's access point; use 127.0.0.x for the simulator
     drone_cmd_port: int = 8889
     local_ip: str = "0.0.0.0"
-    local_cmd_port: int = 8889  # 0: any free port (the drone answers the sender's port)
+    local_cmd_port: int = 0  # any free port: the drone answers the sender's port, and 8889 may be the simulator's
     state_port: int = 8890  # local port the drone sends state to
     video_port: int = 11111  # local port the drone sends video to
     command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S  # movements (takeoff can take ~5 s)
