@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import sys
@@ -20,9 +19,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners
+from slam.detect import DetectorConfig, MarkerDetector
 from slam.estimator import EstimatorConfig, MarkerSlam
 from slam.evaluate import associate, ate_rmse
+from slam.inputs import open_input
 from tellonav.camera import CameraModel, load_camera
 from tellonav.geometry import Transform
 
@@ -90,23 +90,16 @@ def charuco() -> None:
 def tagslam() -> None:
     root = DATA / "tagslam_test16"
     cam = load_camera(root / "camera.yaml")
-    frames: dict[int, dict[int, np.ndarray]] = {}
-    with open(root / "detections.csv") as f:
-        for r in csv.DictReader(f):
-            s, frac = r["stamp"].split(".")
-            ns = int(s) * 10**9 + int(frac.ljust(9, "0")[:9])
-            frames.setdefault(ns, {})[int(r["tag_id"])] = np.array(
-                [float(r[k]) for k in ("x0", "y0", "x1", "y1", "x2", "y2", "x3", "y3")]
-            ).reshape(4, 2)
     ref = np.loadtxt(root / "reference_cam.tum")
     ref_ns = np.array([round(t * 1e9) for t in ref[:, 0]])
     cfg = DetectorConfig(dictionary="DICT_APRILTAG_36h11", marker_size_m=0.16)
     slam = MarkerSlam(cam, EstimatorConfig(origin_id=2, origin_mount="wall", dictionary="DICT_APRILTAG_36h11"))
     online = []
-    for ns, corners in sorted(frames.items()):
-        e = slam.update(detections_from_corners(corners, cam, ns, (cam.width, cam.height), cfg))
+    frames = list(open_input(root / "detections.csv", camera=cam, detector_config=cfg))  # map build's reader
+    for item in frames:
+        e = slam.update(item.detections)
         if e is not None:
-            online.append((ns, e.world_T_cam.t))
+            online.append((item.stamp_ns, e.world_T_cam.t))
     _, batch = slam.batch_optimize()
     for label, traj in (("online", online), ("batch", [(p.stamp_ns, p.world_T_cam.t) for p in batch])):
         pairs = associate(np.array([t[0] for t in traj]), ref_ns, 5_000_000)
