@@ -53,9 +53,9 @@ def single_frame_scatter(flight: Flight, frames) -> tuple[float, int]:
     return (float(np.std(errs)) if errs else float("nan")), len(errs)
 
 
-def run(name: str, flight: Flight, frames, floor: bool) -> dict[str, object]:
+def run(name: str, flight: Flight, frames, floor: bool, corner_sigma_px: float = 1.0) -> dict[str, object]:
     truth = {f.stamp_ns: t.t for f, t in zip(frames, flight.world_T_cam_true, strict=True)}
-    cfg = EstimatorConfig(floor=floor, dictionary=flight.course.dictionary)
+    cfg = EstimatorConfig(floor=floor, dictionary=flight.course.dictionary, corner_sigma_px=corner_sigma_px)
     slam = MarkerSlam(flight.camera, cfg)
     online: dict[int, np.ndarray] = {}
     t0 = time.perf_counter()
@@ -165,6 +165,7 @@ def main() -> int:
     ap.add_argument("--noise-px", type=float, default=1.5, help="extra corner noise, px (seeded)")
     ap.add_argument("--only", default="")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--corner-sigma", type=float, default=1.0, help="the estimator's corner noise model, px")
     args = ap.parse_args()
     for name, (course, path) in FLIGHTS.items():
         if args.only and name != args.only:
@@ -177,7 +178,7 @@ def main() -> int:
             f"\n{name}: single-frame camera-to-marker distance error at 0.8-1.2 m: std {100 * sd:.1f} cm "
             f"over {n} observations (corner noise {args.noise_px} px on top of the render)"
         )
-        r = run(name, flight, frames, floor=(name == "corridor30"))
+        r = run(name, flight, frames, floor=(name == "corridor30"), corner_sigma_px=args.corner_sigma)
         report(r)
         if name == "corridor30":
             corridor_figures(r, flight.course, args.noise_px)
