@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -18,7 +17,7 @@ from typing import TextIO
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
 from slam.export import FORMATS, export_map
 from slam.inputs import LOG_SUFFIXES, detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
-from slam.mapfile import load_map, save_map
+from slam.mapfile import load_map, save_map, write_text_atomic
 from tellonav.camera import load_camera
 from tellonav.errors import ConfigError, InputError
 from tellonav.markers import check_dictionary
@@ -199,12 +198,9 @@ def _print_summary(result: BuildResult, elapsed_s: float, args: argparse.Namespa
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     except OSError as e:
-        tmp.unlink(missing_ok=True)
         raise InputError(f"{path}: cannot write: {e.strerror or e}") from e
 
 

@@ -820,19 +820,7 @@ class MarkerSlam:
         for d, internal_T_marker in new:
             self._add_marker_to_graph(graph, values, d.marker_id, d.size_m, internal_T_marker)
         observed = list(used) + [d for d, _ in new if d.marker_id not in {u.marker_id for u in used}]
-        spans: list[tuple[int, int, int]] = []  # (marker_id, first, end) positions in ``graph``
-        for d in observed:
-            n0 = graph.size()
-            fx.add_corner_factors(
-                graph,
-                key,
-                d.marker_id,
-                self._gcam.measurements(d.corners_px),
-                self._gcam.K,
-                self._noise,
-                self._gen.get(d.marker_id, 0),
-            )
-            spans.append((d.marker_id, n0, graph.size()))
+        spans = self._add_observations(graph, key, observed)
         self._state_factors(graph, key, state)
         result = self._isam.update(graph, values)
         indices = list(result.getNewFactorsIndices())
@@ -849,6 +837,26 @@ class MarkerSlam:
         self._map_cache = None
         cov = np.asarray(self._isam.marginalCovariance(key))
         return internal_T_cam, cov
+
+    def _add_observations(
+        self, graph: gtsam.NonlinearFactorGraph, key: int, dets: list[MarkerDetection]
+    ) -> list[tuple[int, int, int]]:
+        """Corner factors of ``dets`` seen from camera node ``key``; (marker_id, first, end) per marker
+        as positions in ``graph``, so the caller can find a marker's factors again."""
+        spans = []
+        for d in dets:
+            n0 = graph.size()
+            fx.add_corner_factors(
+                graph,
+                key,
+                d.marker_id,
+                self._gcam.measurements(d.corners_px),
+                self._gcam.K,
+                self._noise,
+                self._gen.get(d.marker_id, 0),
+            )
+            spans.append((d.marker_id, n0, graph.size()))
+        return spans
 
     def _mkey(self, marker_id: int) -> int:
         return fx.M(marker_id, self._gen.get(marker_id, 0))
@@ -977,16 +985,7 @@ class MarkerSlam:
         for n, rec, obs in chosen:
             key = fx.F(n)
             values.insert(key, fx.to_pose3(rec.internal_T_cam))
-            for d in obs:
-                fx.add_corner_factors(
-                    graph,
-                    key,
-                    d.marker_id,
-                    self._gcam.measurements(d.corners_px),
-                    self._gcam.K,
-                    self._noise,
-                    self._gen.get(d.marker_id, 0),
-                )
+            self._add_observations(graph, key, obs)
             if rec.keyframe_index is not None:
                 # consecutive readings share the whole-degree rounding and the IMU's bias: one per
                 # keyframe, as online, rather than 30 a second counted as independent

@@ -162,11 +162,18 @@ def load_map(path: str | Path) -> MapEstimate:
 def save_map(map_estimate: MapEstimate, path: str | Path) -> None:
     """Write the map file atomically (a reader never sees half a file)."""
     p = Path(path)
-    text = map_to_text(map_estimate)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
+    try:
+        write_text_atomic(p, map_to_text(map_estimate))
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot write the map file: {e.strerror or e}") from e
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` beside ``path`` and rename it over ``path``; OSError when that fails (nothing left)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, p)
-    except OSError as e:
+        os.replace(tmp, path)
+    except OSError:
         tmp.unlink(missing_ok=True)
-        raise ConfigError(f"{p}: cannot write the map file: {e.strerror or e}") from e
+        raise
