@@ -43,10 +43,13 @@ Design (why):
 - ``rejections`` counts, per ``(marker_id, reason)``, every frame in which a detection was not used
   (reasons in ``REJECTION_REASONS``), for the offline summary.
 - Optional factors: ``AttitudeFactorPose3`` (gravity from the state's roll/pitch) and a ToF height prior
-  on keyframes; the ``floor`` prior on every marker (attitude + z). There is no velocity factor: the
-  Tello reports velocity in whole dm/s, and integrated over keyframe gaps of 0.5-5 s that is a 5-50 cm
-  uncertainty, far weaker than the corner factors; it would only help as a per-frame odometry chain,
-  which the keyframe design deliberately avoids.
+  on keyframes; the ``floor`` prior on every marker (attitude + z).
+- Velocity (``use_velocity``): the state's body velocity, integrated between consecutive frames, is a
+  motion model. Online it predicts each frame from the last (an iterated Kalman update: the prediction
+  and its covariance enter the frame's Gauss-Newton as a prior; a frame that disagrees beyond
+  ``motion_gate_chi2`` starts afresh), which averages the per-frame corner noise over ~10 frames. In the
+  batch it is a ``BetweenFactorPose3`` between consecutive frames. It is not put between keyframes:
+  over their 0.5-5 s gaps whole-dm/s velocity is a 5-50 cm guess, far weaker than the corners.
 - ``batch_optimize`` rebuilds the graph with EVERY localised frame as a node and runs Levenberg-Marquardt
   from the incremental solution.
 
@@ -59,7 +62,7 @@ Covariances: 6x6, rotation then translation, right perturbation (see slam.types)
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import cv2
@@ -70,7 +73,7 @@ from slam import factors as fx
 from slam.types import FrameDetections, MapEstimate, MarkerDetection, MarkerEstimate, PoseEstimate
 from tellonav.camera import CameraModel
 from tellonav.errors import ConfigError, EstimatorError
-from tellonav.geometry import Transform, adjoint, rot_x, so3_exp
+from tellonav.geometry import Transform, adjoint, rot_x, so3_exp, so3_log
 from tellonav.markers import marker_corners
 from tellonav.messages import TelloState
 
@@ -93,19 +96,34 @@ class EstimatorConfig:
     origin_id: int = 1
     origin_mount: str = "floor"  # "floor" | "wall"
     dictionary: str = "DICT_7X7_100"  # only recorded in the MapEstimate
-    corner_sigma_px: float = 1.0
-    huber_k: float = 1.5  # in sigmas; <= 0 disables the robust kernel
+    corner_sigma_px: float = 1.0  # the corner noise to start from (and to keep, without adapt_corner_sigma)
+    # Follow the corner noise the frames actually show (pooled PnP residuals over the last
+    # corner_sigma_window frames): blur, compression and range change it, and a graph weighted for the
+    # wrong noise trusts the corners too much or too little against the state's factors and the motion.
+    adapt_corner_sigma: bool = True
+    corner_sigma_window: int = 300
+    corner_sigma_min_px: float = 0.3
+    corner_sigma_max_px: float = 5.0
+    # In sigmas of a corner's 2-D error norm (Rayleigh for Gaussian noise: 1.5 would down-weight a third
+    # of good corners, 3.0 about 1 %); <= 0 disables the robust kernel.
+    huber_k: float = 3.0
     keyframe_translation_m: float = 0.15
     keyframe_rotation_deg: float = 10.0
     use_attitude: bool = True
     attitude_sigma_rad: float = 0.01  # the Tello reports whole degrees (0.29 deg std) plus IMU error
     use_tof: bool = False
     tof_sigma_m: float = 0.03
+    use_velocity: bool = True
+    # whole dm/s read at 10 Hz: rounding and staleness alone are 0.02-0.025 m/s on the simulator's
+    # flights; the real drone's optical-flow velocity is noisier, hence the margin
+    velocity_sigma_mps: float = 0.05
+    rotation_rate_sigma_radps: float = 1.0  # the state has no gyro rates: rotation is a random walk
+    motion_gate_chi2: float = 22.5  # a frame this far (6-dof chi-square, ~99.9 %) from the prediction resets it
     floor: bool = False
     floor_z_m: float = 0.0
     floor_sigma_rad: float = 0.002
     floor_sigma_m: float = 0.002
-    anchor_sigma: float = 1e-4  # rad and m: the anchor marker's prior
+    anchor_sigma: float = 1e-6  # rad and m: the anchor marker's prior (it defines the frame)
     max_reprojection_px: float = 4.0  # a mapped marker worse than this in PnP is left out of the frame
     ambiguity_ratio: float = 1.5  # undecided after confirm_max_views: summed err(rival)/err(best) above this
     single_view_ratio: float = 3.0  # one view settles a new marker when err(rival)/err(best) exceeds this
@@ -133,12 +151,16 @@ class EstimatorConfig:
             raise ConfigError(f"origin_mount must be 'floor' or 'wall', got {self.origin_mount!r}")
         if not self.corner_sigma_px > 0:
             raise ConfigError("corner_sigma_px must be > 0")
+        if not 0 < self.corner_sigma_min_px <= self.corner_sigma_max_px or self.corner_sigma_window < 1:
+            raise ConfigError("need 0 < corner_sigma_min_px <= corner_sigma_max_px and corner_sigma_window >= 1")
         if self.keyframe_translation_m < 0 or self.keyframe_rotation_deg < 0:
             raise ConfigError("keyframe thresholds must be >= 0")
         if self.confirm_views < 1 or self.confirm_max_views < self.confirm_views:
             raise ConfigError("confirm_views must be >= 1 and <= confirm_max_views")
         if self.suspect_frames < 1:
             raise ConfigError("suspect_frames must be >= 1")
+        if not (self.velocity_sigma_mps > 0 and self.rotation_rate_sigma_radps > 0):
+            raise ConfigError("velocity_sigma_mps and rotation_rate_sigma_radps must be > 0")
 
 
 def mount_transform(mount: str) -> Transform:
@@ -155,6 +177,7 @@ class _Frame:
     internal_T_cam: Transform | None = None
     used_ids: tuple[int, ...] = ()
     keyframe_index: int | None = None
+    motion_from: int | None = None  # the frame whose pose the velocity predicted this one from (it agreed)
 
 
 @dataclass
@@ -211,6 +234,11 @@ def pnp_covariance(
     return np.linalg.inv(info + 1e-12 * np.eye(6))
 
 
+def _prior_residual(T: Transform, predicted: Transform) -> np.ndarray:
+    """``Log(predicted^-1 T)`` to first order, rotation then translation (in the predicted frame)."""
+    return np.concatenate([so3_log(predicted.R.T @ T.R), predicted.R.T @ (T.t - predicted.t)])
+
+
 def reprojection_px(camera: CameraModel, cam_T_world: Transform, world_points: np.ndarray) -> np.ndarray:
     """Distorted pixels (N, 2) of world points seen from ``cam_T_world``."""
     px, _ = cv2.projectPoints(
@@ -238,7 +266,9 @@ class MarkerSlam:
         self.prior_map = prior_map if prior_map is not None else self.config.prior_map
         self.keep_mapping = self.config.keep_mapping if keep_mapping is None else keep_mapping
         self._gcam = fx.GraphCamera(camera)
-        self._noise = fx.corner_noise(self.config.corner_sigma_px, self.config.huber_k)
+        self._sigma_px = self.config.corner_sigma_px
+        self._noise = fx.corner_noise(self._sigma_px, self.config.huber_k)
+        self._residuals: deque[tuple[float, int]] = deque(maxlen=self.config.corner_sigma_window)
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
@@ -259,6 +289,8 @@ class MarkerSlam:
         self._bad_streak: dict[int, int] = {}
         self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
         self._last: tuple[int, Transform] | None = None  # (stamp_ns, internal_T_cam)
+        self._last_index: int | None = None  # its frame
+        self._last_cov: np.ndarray | None = None  # its 6x6 covariance, for the velocity prediction
         self._map_version = 0
         self._map_cache: MapEstimate | None = None
         self._prior_cov: dict[int, np.ndarray] = {}
@@ -325,23 +357,35 @@ class MarkerSlam:
         up_cam = self._up_cam(state)
         if not self.anchored:
             self._anchor(dets, up_cam)
-        loc = self._localise(frame.stamp_ns, dets, up_cam)
+        prior = self._predict(frame.stamp_ns, state)
+        loc = self._localise(frame.stamp_ns, dets, up_cam, None if prior is None else prior[0])
         if loc is None:
             return self._track_on_pending(rec, dets, up_cam)
-        internal_T_cam = loc.internal_T_cam
-        self._check_suspects(frame.stamp_ns, dets, {d.marker_id for d in loc.used})
-        new = self._new_markers(dets, internal_T_cam, {d.marker_id for d in loc.used})
-        keyframe = bool(new) or self._needs_keyframe(internal_T_cam, {d.marker_id for d in loc.used})
-        cov_cam = loc.covariance
+        # The map is built from each frame's own evidence (``raw``); only the output and the next
+        # prediction are filtered: a filtered pose lags the motion a little, and keyframes or new markers
+        # placed from it would carry that lag into the map.
+        raw_T_cam, raw_cov = loc.internal_T_cam, loc.covariance
+        used_ids = {d.marker_id for d in loc.used}
+        self._check_suspects(frame.stamp_ns, dets, used_ids)
+        new = self._new_markers(dets, raw_T_cam, used_ids)
+        keyframe = bool(new) or self._needs_keyframe(raw_T_cam, used_ids)
         isam_ms = 0.0
         if keyframe:
-            internal_T_cam, cov_cam = self._add_keyframe(internal_T_cam, loc.used, new, state)
+            # The keyframe's marginal covariance also holds the map's uncertainty, which the prediction
+            # (located in the same map) shares: fusing with it would let a stale prediction drag the
+            # keyframe. Every frame is fused with its covariance given the map, as non-keyframes are.
+            raw_T_cam, _ = self._add_keyframe(raw_T_cam, loc.used, new, state)
             rec.keyframe_index = len(self._keyframes) - 1
             self._check_keyframe_residuals(frame.stamp_ns, rec.keyframe_index, loc.used, new)
+        internal_T_cam, cov_cam, fused = self._fuse(raw_T_cam, raw_cov, prior)
+        if fused:
+            rec.motion_from = self._last_index
         used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
         self._last = (frame.stamp_ns, internal_T_cam)
+        self._last_cov = cov_cam
+        self._last_index = len(self._frames) - 1
         W = self.world_T_internal()
         world_T_cam = W * internal_T_cam
         cam_T_body = self.camera.body_T_cam.inverse()
@@ -420,6 +464,8 @@ class MarkerSlam:
             return None
         rec.internal_T_cam = internal_T_cam
         self._last = (stamp_ns, internal_T_cam)
+        self._last_cov = cov
+        self._last_index = len(self._frames) - 1
         return self._pose_estimate(stamp_ns, internal_T_cam, cov, (), False, rms)
 
     # ---------------------------------------------------------------------------------------------
@@ -466,7 +512,56 @@ class MarkerSlam:
         ip = np.vstack([d.corners_px for d in dets])
         return wp, ip
 
-    def _localise(self, stamp_ns: int, dets: list[MarkerDetection], up_cam: np.ndarray | None) -> _Localised | None:
+    def _predict(self, stamp_ns: int, state: TelloState | None) -> tuple[Transform, np.ndarray] | None:
+        """The velocity prediction of this frame's ``internal_T_cam`` and its INFORMATION matrix (6x6,
+        right perturbation), from the last pose; None without velocity, a recent pose or its covariance."""
+        cfg = self.config
+        if not cfg.use_velocity or state is None or self._last is None or self._last_cov is None:
+            return None
+        dt_ns = stamp_ns - self._last[0]
+        if not 0 < dt_ns <= cfg.recent_ns or not np.all(np.isfinite(self._last_cov)):
+            return None
+        delta, q = fx.velocity_delta(
+            state.velocity_mps,
+            dt_ns * 1e-9,
+            self.camera.body_T_cam,
+            cfg.velocity_sigma_mps,
+            cfg.rotation_rate_sigma_radps,
+        )
+        A = adjoint(delta.inverse())
+        cov = A @ self._last_cov @ A.T + q
+        return self._last[1] * delta, np.linalg.inv(0.5 * (cov + cov.T))
+
+    def _fuse(
+        self, raw_T_cam: Transform, raw_cov: np.ndarray, prior: tuple[Transform, np.ndarray] | None
+    ) -> tuple[Transform, np.ndarray, bool]:
+        """The frame's own pose (``raw_T_cam``, covariance ``raw_cov``) fused with the velocity prediction:
+        one information-form Kalman update linearised at the frame's pose (right perturbation), and
+        whether it was fused. A frame whose innovation exceeds ``motion_gate_chi2`` (a jump the velocity
+        did not foresee, a map update that moved it, a velocity that is wrong) is returned as it is, and
+        the filter restarts from it."""
+        if prior is None or not np.all(np.isfinite(raw_cov)):
+            return raw_T_cam, raw_cov, False
+        predicted, info_p = prior
+        e0 = _prior_residual(raw_T_cam, predicted)
+        J = np.eye(6)
+        J[3:, 3:] = predicted.R.T @ raw_T_cam.R
+        S = J @ raw_cov @ J.T + np.linalg.inv(info_p)
+        if float(e0 @ np.linalg.solve(S, e0)) > self.config.motion_gate_chi2:
+            return raw_T_cam, raw_cov, False
+        H = np.linalg.inv(raw_cov) + J.T @ info_p @ J
+        cov = np.linalg.inv(H)
+        xi = -cov @ (J.T @ info_p @ e0)
+        fused = Transform(raw_T_cam.R @ so3_exp(xi[:3]), raw_T_cam.t + raw_T_cam.R @ xi[3:])
+        return fused, 0.5 * (cov + cov.T), True
+
+    def _localise(
+        self,
+        stamp_ns: int,
+        dets: list[MarkerDetection],
+        up_cam: np.ndarray | None,
+        predicted: Transform | None = None,
+    ) -> _Localised | None:
         known = []
         for d in dets:
             if d.marker_id not in self._markers:
@@ -483,7 +578,7 @@ class MarkerSlam:
         wp, ip = self._world_corners(known)
         hyps = [self._markers[d.marker_id] * c.cam_T_marker.inverse() for d in known for c in d.candidates]
         if last is not None:
-            hyps.append(last)
+            hyps.append(last if predicted is None else predicted)
         costs = [self._hypothesis_cost(h, wp, ip, up_cam, last) for h in hyps]
         best = (min(costs), hyps[int(np.argmin(costs))])
         used = list(known)
@@ -505,14 +600,42 @@ class MarkerSlam:
             if d.marker_id not in used_ids:
                 self._reject(d.marker_id, "reprojection")
         rms = float(np.sqrt(np.mean(per**2)))
+        if not bad.any():
+            self._observe_residuals(float(np.sum((px - ip) ** 2)), px.size - 6)
         return _Localised(internal_T_cam, used, rms, cov)
 
+    @property
+    def corner_sigma_px(self) -> float:
+        """The corner noise (px, per coordinate) the estimator now weights new corners with."""
+        return self._sigma_px
+
+    def _observe_residuals(self, sum_sq_px2: float, dof: int) -> None:
+        """Pool one frame's PnP residuals into the corner noise estimate (``adapt_corner_sigma``); only
+        frames with no marker beyond ``max_reprojection_px`` come here, so outliers do not inflate it."""
+        cfg = self.config
+        if not cfg.adapt_corner_sigma or dof <= 0:
+            return
+        self._residuals.append((sum_sq_px2, dof))
+        if len(self._residuals) < min(30, cfg.corner_sigma_window):
+            return
+        pooled = math.sqrt(sum(r for r, _ in self._residuals) / sum(n for _, n in self._residuals))
+        sigma = min(max(pooled, cfg.corner_sigma_min_px), cfg.corner_sigma_max_px)
+        # new noise models only when it has moved: factors of one keyframe share one model
+        if abs(sigma - self._sigma_px) > 0.05 * self._sigma_px:
+            self._sigma_px = sigma
+            self._noise = fx.corner_noise(sigma, cfg.huber_k)
+
     def _refine(
-        self, internal_T_cam: Transform, wp: np.ndarray, ip: np.ndarray, up_cam: np.ndarray | None, iterations: int = 5
+        self,
+        internal_T_cam: Transform,
+        wp: np.ndarray,
+        ip: np.ndarray,
+        up_cam: np.ndarray | None,
+        iterations: int = 5,
     ) -> tuple[Transform, np.ndarray]:
         """Motion-only Gauss-Newton (Huber-weighted corners + optional gravity): pose and 6x6 covariance."""
         cfg = self.config
-        sigma = cfg.corner_sigma_px
+        sigma = self._sigma_px
         T = internal_T_cam
         H = np.eye(6)
         for _ in range(iterations):
@@ -599,14 +722,14 @@ class MarkerSlam:
         every marker is on the floor."""
         cfg = self.config
         lo = int(np.argmin(errs))
-        if errs[1 - lo] > cfg.single_view_ratio * max(errs[lo], cfg.corner_sigma_px / 4):
+        if errs[1 - lo] > cfg.single_view_ratio * max(errs[lo], self._sigma_px / 4):
             return lo
         devs = [self._structure_deviation(p, covisible) for p in poses]
         s = int(np.argmin(devs))
         if (
             devs[s] < math.radians(cfg.structure_agree_deg)
             and devs[1 - s] > math.radians(cfg.structure_reject_deg)
-            and errs[s] <= cfg.ambiguity_ratio * max(errs[1 - s], cfg.corner_sigma_px / 4)
+            and errs[s] <= cfg.ambiguity_ratio * max(errs[1 - s], self._sigma_px / 4)
         ):
             return s
         return None
@@ -982,10 +1105,25 @@ class MarkerSlam:
         for i in sorted(seen | ({self._anchor_id} & self._in_graph)):
             self._add_marker_to_graph(graph, values, i, self._sizes[i], self._markers[i])
         frames: list[tuple[int, _Frame]] = []
+        in_batch: set[int] = set()
         for n, rec, obs in chosen:
             key = fx.F(n)
             values.insert(key, fx.to_pose3(rec.internal_T_cam))
             self._add_observations(graph, key, obs)
+            # the velocity links the frames the online filter fused (a velocity it gated out as
+            # contradicting the corners is not trusted here either)
+            if rec.motion_from in in_batch and rec.state is not None:
+                n0 = rec.motion_from
+                dt_ns = rec.detections.stamp_ns - self._frames[n0].detections.stamp_ns
+                delta, q = fx.velocity_delta(
+                    rec.state.velocity_mps,
+                    dt_ns * 1e-9,
+                    self.camera.body_T_cam,
+                    cfg.velocity_sigma_mps,
+                    cfg.rotation_rate_sigma_radps,
+                )
+                graph.add(fx.motion_factor(fx.F(n0), key, delta, q))
+            in_batch.add(n)
             if rec.keyframe_index is not None:
                 # consecutive readings share the whole-degree rounding and the IMU's bias: one per
                 # keyframe, as online, rather than 30 a second counted as independent

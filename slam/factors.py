@@ -143,21 +143,32 @@ def floor_factors(
     sigma_m: float,
     generation: int = 0,
 ) -> None:
-    """The marker lies flat on the plane world z = floor_z_m (roll = pitch = 0, z translation fixed).
+    """The marker lies flat on the plane world z = floor_z_m: its z axis is world z, and its world
+    position's z is ``floor_z_m``.
 
-    On ``marker_T_world`` the marker's z axis equal to world z reads ``R e_z = e_z``; then its
-    translation's z component is ``-floor_z_m`` (the world plane z = floor is the marker's z = 0).
+    The node holds ``marker_T_world``, whose own translation is ``-R^T`` times the world position: a prior
+    on that translation's z would let a small residual tilt lever the height (0.1 deg at 17 m is 3 cm),
+    so the height is a factor on the world position itself (a small Python factor, one per marker).
     """
     ez = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
     key = M(marker_id, generation)
     graph.add(gtsam.AttitudeFactorPose3(key, ez, gtsam.noiseModel.Isotropic.Sigma(2, sigma_rad), ez))
-    graph.add(
-        gtsam.PoseTranslationPrior3D(
-            key,
-            np.array([0.0, 0.0, -floor_z_m]),
-            gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma_m])),
-        )
-    )
+    graph.add(marker_height_factor(key, floor_z_m, sigma_m))
+
+
+def marker_height_factor(marker_key: int, z_m: float, sigma_m: float) -> gtsam.NonlinearFactor:
+    """World z of a marker whose node holds ``marker_T_world`` (right perturbation ``X Exp(w, v)``)."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[np.ndarray] | None) -> np.ndarray:
+        X = values.atPose3(this.keys()[0])
+        R = X.rotation().matrix()
+        p = -R.T @ X.translation()  # world_t_marker
+        if jacobians is not None:
+            # (X Exp xi)^-1 = Exp(-xi) X^-1: its translation is p + [p]x w - v
+            jacobians[0] = np.array([[-p[1], p[0], 0.0, 0.0, 0.0, -1.0]], order="F")
+        return np.array([p[2] - z_m])
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, sigma_m), [marker_key], error)
 
 
 def up_in_cam(roll_rad: float, pitch_rad: float, body_T_cam: Transform) -> np.ndarray:
@@ -179,4 +190,32 @@ def height_factor(cam_key: int, cam_z_m: float, sigma_m: float) -> gtsam.Nonline
     """The camera's world z (from the ToF range); x and y left free."""
     return gtsam.PoseTranslationPrior3D(
         cam_key, np.array([0.0, 0.0, cam_z_m]), gtsam.noiseModel.Diagonal.Sigmas(np.array([1e3, 1e3, sigma_m]))
+    )
+
+
+def velocity_delta(
+    velocity_body_mps: tuple[float, float, float],
+    dt_s: float,
+    body_T_cam: Transform,
+    velocity_sigma_mps: float,
+    rotation_rate_sigma_radps: float,
+) -> tuple[Transform, np.ndarray]:
+    """``cam0_T_cam1`` over ``dt_s`` from the body velocity the state reports, and its 6x6 covariance
+    (rotation then translation, in cam0).
+
+    The translation is the body velocity (FLU, m/s) rotated into the camera and integrated over ``dt_s``;
+    the rotation is predicted as none, with ``rotation_rate_sigma_radps * dt_s`` per axis (the state has
+    no gyro rates, and its whole-degree yaw at 10 Hz is coarser than that). The camera's lever arm
+    (a few cm on a turn of at most a few degrees per frame) is below the noise and ignored."""
+    v_cam = body_T_cam.R.T @ np.asarray(velocity_body_mps, dtype=np.float64)
+    sr = rotation_rate_sigma_radps * dt_s
+    st = velocity_sigma_mps * dt_s
+    cov = np.diag([sr * sr] * 3 + [st * st] * 3)
+    return Transform(np.eye(3), v_cam * dt_s), cov
+
+
+def motion_factor(key0: int, key1: int, cam0_T_cam1: Transform, covariance: np.ndarray) -> gtsam.NonlinearFactor:
+    """Odometry between two camera nodes (``world_T_cam``): ``cam0_T_cam1`` with a Gaussian covariance."""
+    return gtsam.BetweenFactorPose3(
+        key0, key1, to_pose3(cam0_T_cam1), gtsam.noiseModel.Gaussian.Covariance(np.asarray(covariance))
     )

@@ -42,15 +42,33 @@ def frames_for(course, cams, seed=0, noise_px=0.3, dt_ns=33_000_000):
     return out
 
 
-def state_for(world_T_cam: Transform, stamp_ns: int, tof_m: float = 0.0) -> TelloState:
-    roll, pitch, yaw = (world_T_cam * CAM.body_T_cam.inverse()).rpy()
-    return TelloState(stamp_ns, "2.0", roll, pitch, yaw, (0, 0, 0), (0, 0, 9.81), tof_m, 0.0, 0.0, 1.0, 0.0, 20, 25)
+def state_for(
+    world_T_cam: Transform, stamp_ns: int, tof_m: float = 0.0, velocity_world_mps=(0.0, 0.0, 0.0)
+) -> TelloState:
+    """The state a Tello would report at this camera pose: attitude, and the body velocity (FLU)."""
+    world_T_body = world_T_cam * CAM.body_T_cam.inverse()
+    roll, pitch, yaw = world_T_body.rpy()
+    v = tuple(world_T_body.R.T @ np.asarray(velocity_world_mps, dtype=float))
+    return TelloState(stamp_ns, "2.0", roll, pitch, yaw, v, (0, 0, 9.81), tof_m, 0.0, 0.0, 1.0, 0.0, 20, 25)
 
 
-def run(slam, frames, with_state=False):
+def velocities(frames) -> list[np.ndarray]:
+    """World velocity of the body at each frame, by finite differences of the path (m/s)."""
+    out = []
+    for k, (fd, wTc) in enumerate(frames):
+        a, b = frames[max(k - 1, 0)], frames[min(k + 1, len(frames) - 1)]
+        dt = (b[0].stamp_ns - a[0].stamp_ns) * 1e-9
+        wTb = [T * CAM.body_T_cam.inverse() for T in (a[1], b[1])]
+        out.append((wTb[1].t - wTb[0].t) / dt if dt > 0 else np.zeros(3))
+    return out
+
+
+def run(slam, frames, with_state=False, velocity=True):
     est, ref = [], []
-    for fd, wTc in frames:
-        e = slam.update(fd, state_for(wTc, fd.stamp_ns) if with_state else None)
+    vel = velocities(frames)
+    for (fd, wTc), v in zip(frames, vel, strict=True):
+        st = state_for(wTc, fd.stamp_ns, velocity_world_mps=v if velocity else (0.0, 0.0, 0.0))
+        e = slam.update(fd, st if with_state else None)
         if e is not None:
             est.append(e)
             ref.append(wTc)

@@ -92,12 +92,17 @@ def test_stream_over_udp_goes_neutral_when_the_controller_stalls() -> None:
         finally:
             rc.close()
             ch.close()
-        rcs = [(t - t_set, c) for t, c in drone.received if c.startswith("rc ")]
+        sent = ch.stats().no_reply_sent
+        # the last datagram may still be on its way through the drone's receive thread
+        deadline = time.monotonic() + 2.0
+        while sum(c.startswith("rc ") for _, c in list(drone.received)) < sent and time.monotonic() < deadline:
+            time.sleep(0.01)
+        rcs = [(t - t_set, c) for t, c in list(drone.received) if c.startswith("rc ")]
     early = [c for t, c in rcs if t < 0.25]
     late = [c for t, c in rcs if t > 0.4]
     assert early and set(early) == {"rc 50 0 -25 0"}
     assert late and set(late) == {"rc 0 0 0 0"}
-    assert ch.stats().no_reply_sent == len(rcs)
+    assert sent == len(rcs)
 
 
 def test_a_failing_send_is_reported_by_check() -> None:

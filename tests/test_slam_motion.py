@@ -1,0 +1,133 @@
+"""The estimator's motion model (the state's velocity), its adaptive corner noise, the floor's height
+factor and the Gauss-Newton guards, on seeded synthetic projections of the thesis course."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+from test_slam_estimator import CAM, floor_path, frames_for, run, thesis1
+
+from slam import factors as fx
+from slam.estimator import EstimatorConfig, MarkerSlam
+from slam.evaluate import ate_rmse
+from tellonav.geometry import Transform
+from tellonav.markers import marker_corners
+
+
+@pytest.fixture(scope="module")
+def noisy_frames():
+    course = thesis1()
+    return course, frames_for(course, floor_path(course, step=0.01), seed=11, noise_px=1.5)
+
+
+def _ate(est, ref) -> float:
+    return _positions_ate([e.world_T_cam for e in est], ref)
+
+
+def _positions_ate(est: list[Transform], ref: list[Transform]) -> float:
+    return ate_rmse(np.array([T.t for T in est]), np.array([T.t for T in ref]), align=False)
+
+
+def test_the_velocity_smooths_the_per_frame_noise(noisy_frames):
+    _, frames = noisy_frames
+    plain = MarkerSlam(CAM, EstimatorConfig(use_velocity=False))
+    est0, ref0 = run(plain, frames, with_state=True)
+    moving = MarkerSlam(CAM, EstimatorConfig())
+    est1, ref1 = run(moving, frames, with_state=True)
+    assert len(est1) == len(est0) > 0.9 * len(frames)
+    a0, a1 = _ate(est0, ref0), _ate(est1, ref1)
+    # Online the error is mostly the young map's, which every frame shares; the frame-to-frame jitter
+    # is what the motion model removes.
+    assert a1 < a0, (a0, a1)
+
+    def jitter(est) -> float:
+        p = np.array([e.world_T_cam.t for e in est])
+        return float(np.sqrt(np.mean(np.sum(np.diff(p, 2, axis=0) ** 2, axis=1))))
+
+    assert jitter(est1) < 0.5 * jitter(est0), (jitter(est0), jitter(est1))
+    # the filtered covariance is the tighter one too
+    sd0 = np.median([math.sqrt(e.covariance_cam[5, 5]) for e in est0])
+    sd1 = np.median([math.sqrt(e.covariance_cam[5, 5]) for e in est1])
+    assert sd1 < 0.7 * sd0
+    # the batch links consecutive frames by the same velocity
+    _, p0 = plain.batch_optimize(frame_covariances=False)
+    _, p1 = moving.batch_optimize(frame_covariances=False)
+    b0 = _positions_ate([p.world_T_cam for p in p0], ref0)
+    b1 = _positions_ate([p.world_T_cam for p in p1], ref1)
+    assert b1 < 0.8 * b0, (b0, b1)
+
+
+def test_a_velocity_that_contradicts_the_corners_is_gated_out():
+    course = thesis1()
+    frames = frames_for(course, floor_path(course, step=0.03), seed=12, noise_px=0.3)  # ~0.9 m/s
+    honest = MarkerSlam(CAM, EstimatorConfig(use_velocity=False))
+    est0, ref0 = run(honest, frames, with_state=True)
+    stuck = MarkerSlam(CAM, EstimatorConfig())
+    est1, ref1 = run(stuck, frames, with_state=True, velocity=False)  # the state says it stands still
+    assert len(est1) == len(est0)
+    assert _ate(est1, ref1) < 1.2 * _ate(est0, ref0) + 0.002
+    # where the drone really moves it is never fused (only where the path slows to a turn)
+    assert sum(f.motion_from is not None for f in stuck._frames) < 0.1 * len(frames)
+    _, poses = stuck.batch_optimize(frame_covariances=False)
+    assert _positions_ate([p.world_T_cam for p in poses], ref1) < 0.02
+
+
+def test_the_corner_noise_follows_the_residuals():
+    course = thesis1()
+    cams = floor_path(course, step=0.01)
+    for noise in (0.5, 2.0):
+        slam = MarkerSlam(CAM, EstimatorConfig(corner_sigma_px=1.0))
+        run(slam, frames_for(course, cams, seed=13, noise_px=noise), with_state=True)
+        # pooled PnP residuals per coordinate: the noise's per-axis sigma, plus a little map error
+        assert noise * 0.9 < slam.corner_sigma_px < noise * 1.2, (noise, slam.corner_sigma_px)
+    fixed = MarkerSlam(CAM, EstimatorConfig(corner_sigma_px=1.0, adapt_corner_sigma=False))
+    run(fixed, frames_for(course, cams, seed=13, noise_px=2.0), with_state=True)
+    assert fixed.corner_sigma_px == 1.0
+
+
+def test_velocity_delta_is_the_body_velocity_in_the_camera():
+    delta, cov = fx.velocity_delta((0.3, 0.0, 0.0), 0.1, CAM.body_T_cam, 0.05, 1.0)
+    # forward in the body is the camera's view direction, tilted down 10.5 deg: mostly +z (optical)
+    assert np.allclose(CAM.body_T_cam.R @ delta.t, [0.03, 0.0, 0.0], atol=1e-12)
+    assert delta.t[2] > 0.029 and np.allclose(delta.R, np.eye(3))
+    assert np.allclose(np.sqrt(np.diag(cov)), [0.1] * 3 + [0.005] * 3)
+
+
+def test_the_floor_height_factor_is_the_world_z_of_a_far_marker():
+    # marker_T_world of a marker 17 m out, tilted 0.1 deg: the height is its world z, not a levered one
+    world_T_marker = Transform.from_rpy(math.radians(0.1), 0.0, 0.3, [17.0, 2.0, 0.004])
+    key = fx.M(7)
+    factor = fx.marker_height_factor(key, 0.0, 0.001)
+    values = gtsam.Values()
+    values.insert(key, fx.to_pose3(world_T_marker.inverse()))
+    assert factor.unwhitenedError(values)[0] == pytest.approx(0.004, abs=1e-12)
+    J = factor.linearize(values).jacobian()[0] * 0.001  # un-whiten
+    e0 = factor.unwhitenedError(values)[0]
+    num = []
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = 1e-7
+        v = gtsam.Values()
+        v.insert(key, values.atPose3(key).retract(d))
+        num.append((factor.unwhitenedError(v)[0] - e0) / 1e-7)
+    assert np.allclose(J.ravel(), num, atol=1e-5)
+
+
+def test_gauss_newton_from_a_wild_hypothesis_stays_finite():
+    slam = MarkerSlam(CAM, EstimatorConfig())
+    world_T_cam = Transform.from_rpy(math.pi, 0.0, 0.0, [0.0, 0.0, 1.0])  # looking straight down
+    wp = marker_corners(0.0957)
+    from slam.estimator import reprojection_px
+
+    ip = reprojection_px(CAM, world_T_cam.inverse(), wp)
+    # start 60 deg and half a metre off: capped steps, no NaN, and it converges
+    start = Transform(world_T_cam.R @ Transform.from_rpy(1.0, 0.2, 0.0).R, world_T_cam.t + [0.5, 0.0, 0.2])
+    T, cov = slam._refine(start, wp, ip, None, iterations=30)
+    assert np.all(np.isfinite(T.matrix())) and np.all(np.isfinite(cov))
+    assert T.distance_to(world_T_cam) < 1e-3
+    # degenerate: all four corners at one point; the step is singular and the last finite pose is kept
+    T2, _ = slam._refine(world_T_cam, np.repeat(wp[:1], 4, axis=0), np.repeat(ip[:1], 4, axis=0), None)
+    assert np.all(np.isfinite(T2.matrix()))
