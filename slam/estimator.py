@@ -178,6 +178,7 @@ class _Frame:
     used_ids: tuple[int, ...] = ()
     keyframe_index: int | None = None
     motion_from: int | None = None  # the frame whose pose the velocity predicted this one from (it agreed)
+    used_gens: dict[int, int] = field(default_factory=dict)  # key generation of each marker used
 
 
 @dataclass
@@ -383,6 +384,7 @@ class MarkerSlam:
         used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
+        rec.used_gens = {i: self._gen.get(i, 0) for i in used}
         self._last = (frame.stamp_ns, internal_T_cam)
         self._last_cov = cov_cam
         self._last_index = len(self._frames) - 1
@@ -816,6 +818,7 @@ class MarkerSlam:
                 self._add_keyframe(rec.internal_T_cam, used, [(v.detection, chosen)], rec.state)
                 rec.keyframe_index = len(self._keyframes) - 1
             rec.used_ids = tuple(sorted(set(rec.used_ids) | {i}))
+            rec.used_gens[i] = self._gen.get(i, 0)
             added.append(i)
         for i in added:
             self._pending.pop(i, None)
@@ -1087,17 +1090,14 @@ class MarkerSlam:
         for n, rec in enumerate(self._frames):
             if rec.internal_T_cam is None:
                 continue
-            used_ids = set(rec.used_ids)
-            # a re-initialised marker's earlier uses were with its flipped pose: check them again
-            obs = [
-                d
-                for d in rec.detections.detections
-                if d.marker_id in self._in_graph
-                and (
-                    (d.marker_id in used_ids and d.marker_id not in self._gen)
-                    or self._consistent(rec.internal_T_cam, d)
-                )
-            ]
+            # A use of the marker as it now is counts; a use of an earlier (flipped, re-initialised)
+            # generation, and a detection not used online (the marker was not mapped yet), are checked
+            # against the final map first.
+            current = {i for i, g in rec.used_gens.items() if self._gen.get(i, 0) == g and i in self._in_graph}
+            maybe = [d for d in rec.detections.detections if d.marker_id in self._in_graph - current]
+            obs = [d for d in rec.detections.detections if d.marker_id in current]
+            if maybe:
+                obs += [d for d in maybe if self._consistent(rec, d, current)]
             if obs:
                 chosen.append((n, rec, obs))
         # a marker no kept frame observes would be undetermined: it stays out of the batch map
@@ -1171,8 +1171,16 @@ class MarkerSlam:
         )
         return m, poses
 
-    def _consistent(self, internal_T_cam: Transform, d: MarkerDetection) -> bool:
-        """A detection left out at update time (marker not yet mapped then) that fits the final map."""
+    def _consistent(self, rec: _Frame, d: MarkerDetection, current: set[int]) -> bool:
+        """Whether a detection fits the final map, seen from the frame located again in the final map by
+        the markers it used that are still current (the map has moved since the frame was seen, by a
+        loop closure say, so the frame's online pose alone would misjudge it)."""
+        assert rec.internal_T_cam is not None
+        internal_T_cam = rec.internal_T_cam
+        others = [x for x in rec.detections.detections if x.marker_id in current and x.marker_id != d.marker_id]
+        if others:
+            wp, ip = self._world_corners(others)
+            internal_T_cam, _ = self._refine(internal_T_cam, wp, ip, self._up_cam(rec.state))
         wp = self._markers[d.marker_id].apply(marker_corners(d.size_m))
         cam_T_int = internal_T_cam.inverse()
         if np.any(cam_T_int.apply(wp)[:, 2] <= 0):

@@ -55,7 +55,7 @@ def state_for(
 def velocities(frames) -> list[np.ndarray]:
     """World velocity of the body at each frame, by finite differences of the path (m/s)."""
     out = []
-    for k, (fd, wTc) in enumerate(frames):
+    for k in range(len(frames)):
         a, b = frames[max(k - 1, 0)], frames[min(k + 1, len(frames) - 1)]
         dt = (b[0].stamp_ns - a[0].stamp_ns) * 1e-9
         wTb = [T * CAM.body_T_cam.inverse() for T in (a[1], b[1])]
