@@ -198,8 +198,11 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     # every normal points outward, from the dark border to the bright quiet zone
     flip = np.sum(normal * (nxt + c - 2.0 * c.mean(axis=1, keepdims=True)), axis=2) < 0.0
     normal[flip] *= -1.0
-    # half-width of a profile: about half a cell (stays inside the 1-cell border and quiet zone), >= 3 px
-    reach = np.clip(0.5 * side / cfg.cells, 3.0, 8.0)  # (m,)
+    # half-width of a profile: about half a cell, but at least 4 px: the dark and bright levels are read at
+    # its ends, and a real camera's edge (blur, demosaicing, JPEG/H.264) spreads over 2-3 px on each side.
+    # With 3 px the ChArUco photos' small markers (27 px) came out 0.13 px too small all round, which made
+    # their map 0.9 % too large; with 4 px it is 0.05 px (0.5 %).
+    reach = np.clip(0.5 * side / cfg.cells, 4.0, 8.0)  # (m,)
     s_lo, s_hi = cfg.samples_per_edge
     n_s = int(np.clip(length.max() / 2.0, s_lo, s_hi))
     s = np.linspace(0.1, 0.9, n_s)

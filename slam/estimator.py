@@ -493,21 +493,37 @@ class MarkerSlam:
         up_cam: np.ndarray | None,
         last: Transform | None,
     ) -> float:
-        """Median per-marker reprojection RMS (px) of all mapped markers in view, plus gravity and motion
-        disagreement (degrees, weighted into px)."""
-        cam_T_int = internal_T_cam.inverse()
-        if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
-            return math.inf
-        px = reprojection_px(self.camera, cam_T_int, wp)
-        per = np.sqrt(np.mean(np.sum((px - ip) ** 2, axis=1).reshape(-1, 4), axis=1))
-        cost = float(np.median(per))
+        """``_hypothesis_costs`` of one hypothesis."""
+        return float(self._hypothesis_costs([internal_T_cam], wp, ip, up_cam, last)[0])
+
+    def _hypothesis_costs(
+        self,
+        hyps: list[Transform],
+        wp: np.ndarray,
+        ip: np.ndarray,
+        up_cam: np.ndarray | None,
+        last: Transform | None,
+    ) -> np.ndarray:
+        """Per ``internal_T_cam`` hypothesis: the median per-marker reprojection RMS (px) of all mapped
+        markers in view, plus gravity and motion disagreement (degrees, weighted into px); inf when a
+        corner falls behind the camera. All hypotheses in one projection: the per-call overhead, not the
+        arithmetic, is what costs."""
+        R = np.stack([h.R for h in hyps])  # internal_R_cam (H, 3, 3)
+        t = np.stack([h.t for h in hyps])
+        p_c = (wp[None, :, :] - t[:, None, :]) @ R  # rows: cam_R_int (wp - t) = (wp - t)^T R
+        behind = np.any(p_c[..., 2] <= 0, axis=1)
+        px, _ = cv2.projectPoints(p_c.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.camera.K, self.camera.D)
+        err2 = np.sum((px.reshape(len(hyps), -1, 2) - ip[None]) ** 2, axis=2)  # (H, N)
+        per = np.sqrt(np.mean(err2.reshape(len(hyps), -1, 4), axis=2))  # (H, markers)
+        cost = np.median(per, axis=1)
         if up_cam is not None:
-            pred = internal_T_cam.R.T @ _EZ
-            ang = math.degrees(math.acos(max(-1.0, min(1.0, float(pred @ up_cam)))))
-            cost += self.config.gravity_weight_px_per_deg * ang
+            pred = R[:, 2, :]  # R^T e_z for each hypothesis: world up in the camera
+            cost = cost + self.config.gravity_weight_px_per_deg * np.degrees(np.arccos(np.clip(pred @ up_cam, -1, 1)))
         if last is not None:
-            cost += self.config.motion_weight_px_per_deg * math.degrees(last.angle_to(internal_T_cam))
-        return cost
+            tr = np.sum(last.R[None] * R, axis=(1, 2))  # trace(last.R^T R_h)
+            ang = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+            cost = cost + self.config.motion_weight_px_per_deg * np.degrees(ang)
+        return np.where(behind, np.inf, cost)
 
     def _world_corners(self, dets: list[MarkerDetection]) -> tuple[np.ndarray, np.ndarray]:
         wp = np.vstack([self._markers[d.marker_id].apply(marker_corners(d.size_m)) for d in dets])
@@ -578,13 +594,19 @@ class MarkerSlam:
         if self._last is not None and 0 <= stamp_ns - self._last[0] <= self.config.recent_ns:
             last = self._last[1]
         wp, ip = self._world_corners(known)
-        hyps = [self._markers[d.marker_id] * c.cam_T_marker.inverse() for d in known for c in d.candidates]
-        if last is not None:
-            hyps.append(last if predicted is None else predicted)
-        costs = [self._hypothesis_cost(h, wp, ip, up_cam, last) for h in hyps]
-        best = (min(costs), hyps[int(np.argmin(costs))])
+        start = last if predicted is None else predicted
+        # Tracking: a recent pose (moved by the velocity when there is one) that already explains the
+        # mapped markers in view is where Gauss-Newton starts; it came from the map, not from one marker's
+        # IPPE, so it cannot be a flip. Only otherwise are the per-marker IPPE hypotheses scored (half of
+        # an update's time with 6-8 markers in view).
+        if start is not None and self._hypothesis_cost(start, wp, ip, None, None) <= self.config.max_reprojection_px:
+            internal_T_cam = start
+        else:
+            hyps = [self._markers[d.marker_id] * c.cam_T_marker.inverse() for d in known for c in d.candidates]
+            if start is not None:
+                hyps.append(start)
+            internal_T_cam = hyps[int(np.argmin(self._hypothesis_costs(hyps, wp, ip, up_cam, last)))]
         used = list(known)
-        internal_T_cam = best[1]
         for attempt in range(3):
             if attempt:
                 wp, ip = self._world_corners(used)

@@ -32,6 +32,7 @@ from tellonav.messages import TelloState
 
 log = logging.getLogger("tellonav.slam")
 
+DEGRADED_FOR_NS = 10_000_000_000  # health says degraded this long after an estimator failure
 HEALTH_PERIOD_NS = 1_000_000_000
 
 
@@ -158,6 +159,7 @@ class SlamService:
         self._last_health_ns = 0
         self._last_state: TelloState | None = None
         self.last_map: MapEstimate | None = None
+        self._failure: tuple[int, str] | None = None  # (clock_ns, message) of the newest estimator failure
 
     def on_state(self, state: TelloState) -> None:
         self.pipeline.on_state(state)
@@ -171,6 +173,17 @@ class SlamService:
         t1 = self.clock_ns()
         latency_ms = ((t1 - frame.stamp_ns) if self.latency_from_stamp else (t1 - t0)) / 1e6
         est = result.estimate
+        if result.failure is not None:
+            self._failure = (t1, str(result.failure))
+            if self.flight_log is not None:
+                self.flight_log.write_json(
+                    "/slam/failure",
+                    frame.stamp_ns,
+                    {"message": str(result.failure)},
+                    "tellonav.failure",
+                    {"type": "object"},
+                )
+            self.publish_health(t1)
         if self.publisher:
             self.publisher.detections(wire.encode_detections(self.drone, result.detections))
             if est is not None:
@@ -214,6 +227,8 @@ class SlamService:
 
     def health(self, now_ns: int, status: str | None = None, message: str = "") -> wire.Health:
         st = self.stats
+        if status is None and self._failure is not None and now_ns - self._failure[0] < DEGRADED_FOR_NS:
+            status, message = "degraded", self._failure[1]
         if status is None:
             status = "ok" if st.localised and st.frames else "searching"
         state_age = None if self._last_state is None else (now_ns - self._last_state.stamp_ns) / 1e9
