@@ -162,9 +162,18 @@ class EdgeRefineConfig:
     samples_per_edge: tuple[int, int] = (8, 24)  # fewest, most samples along an edge (about 1 per 2 px)
     min_valid_fraction: float = 0.25  # an edge with fewer good samples keeps the previous line
     repeat_shift_px: float = 1.0  # markers whose corners moved more than this get a second, re-centred pass
+    min_reach_px: float = 3.5  # an intensity profile reaches at least this far each side of the edge ...
+    max_reach_px: float = 8.0  # ... and at most this far
+    max_reach_cells: float = 1.5  # ... and at most this many border cells (wins over min_reach_px)
 
     def __post_init__(self) -> None:
-        if self.cells < 3 or not self.max_shift_px > 0 or not 0 < self.min_valid_fraction <= 1:
+        if (
+            self.cells < 3
+            or not self.max_shift_px > 0
+            or not 0 < self.min_valid_fraction <= 1
+            or not 0 < self.min_reach_px <= self.max_reach_px
+            or not self.max_reach_cells > 0
+        ):
             raise ConfigError(f"edge refinement: bad settings {self}")
 
 
@@ -190,7 +199,6 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     nxt = c[:, _NEXT]
     edge = nxt - c
     length = np.sqrt(edge[..., 0] ** 2 + edge[..., 1] ** 2)  # (m, 4)
-    side = length.mean(axis=1)
     normal = np.empty_like(edge)
     normal[..., 0] = -edge[..., 1]
     normal[..., 1] = edge[..., 0]
@@ -198,16 +206,25 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     # every normal points outward, from the dark border to the bright quiet zone
     flip = np.sum(normal * (nxt + c - 2.0 * c.mean(axis=1, keepdims=True)), axis=2) < 0.0
     normal[flip] *= -1.0
-    # half-width of a profile: about half a cell, but at least 4 px: the dark and bright levels are read at
-    # its ends, and a real camera's edge (blur, demosaicing, JPEG/H.264) spreads over 2-3 px on each side.
-    # With 3 px the ChArUco photos' small markers (27 px) came out 0.13 px too small all round, which made
-    # their map 0.9 % too large; with 4 px it is 0.05 px (0.5 %).
-    reach = np.clip(0.5 * side / cfg.cells, 4.0, 8.0)  # (m,)
+    # Half-width of each edge's profile: one border cell ACROSS that edge (the marker's extent along the
+    # edge's normal / cells; on a foreshortened floor marker the long edges get short profiles), so the
+    # ends sit in the black border and the quiet zone; but at least ``min_reach_px``: the dark and bright
+    # levels are read at the ends, and a real camera's edge (blur, demosaicing, JPEG/H.264) spreads 2-3 px
+    # each way. With 3 px the ChArUco photos' 27 px markers came out 0.13 px too small all round (their map
+    # 0.9 % too large); with 3.5 px, 0.08 px.
+    opposite = 0.5 * (np.roll(c + nxt, -2, axis=1) - (c + nxt))  # each edge's midpoint to the opposite's
+    across = np.abs(np.sum(opposite * normal, axis=2))  # (m, 4)
+    cell = across / cfg.cells
+    # ... yet never more than ``max_reach_cells``: beyond it a profile on a strongly foreshortened marker
+    # (cells under 2.5 px across) reads the data bits and the floor past the quiet zone, which put those
+    # edges 0.17 px inside on the simulator's floor flights (0.09 px with the cap)
+    reach = np.minimum(np.clip(cell, cfg.min_reach_px, cfg.max_reach_px), cfg.max_reach_cells * cell)
+    reach = np.maximum(reach, 1.5)  # (m, 4)
     s_lo, s_hi = cfg.samples_per_edge
     n_s = int(np.clip(length.max() / 2.0, s_lo, s_hi))
     s = np.linspace(0.1, 0.9, n_s)
     base = c[:, :, None, :] + s[None, None, :, None] * edge[:, :, None, :]  # (m, 4, S, 2)
-    step = (normal * reach[:, None, None])[:, :, None, None, :]  # (m, 4, 1, 1, 2)
+    step = (normal * reach[:, :, None])[:, :, None, None, :]  # (m, 4, 1, 1, 2)
     grid = (base[:, :, :, None, :] + _TAPS[None, None, None, :, None] * step).astype(np.float32)  # (m,4,S,T,2)
     rows = m * 4 * n_s
     prof = cv2.remap(
@@ -276,14 +293,15 @@ def refine_corners_by_edges_batch(
     """Corners (M, 4, 2) of M markers re-estimated from their outer border edges, all at once.
 
     ``gray``: uint8 image; ``corners_px``: ArUco's corners (distorted pixels, TL, TR, BR, BL). For every
-    edge of every marker, intensity profiles are sampled across the edge (inner 10 %..90 % of it, ±about
-    half a cell along the outward normal) with ONE ``cv2.remap``; the edge lies where each profile crosses
-    half-way between the dark border and the bright quiet zone (sub-pixel, linear interpolation). The edge
-    points are undistorted and a line fitted per edge by total least squares in normalised coordinates
-    (where edges are straight whatever the lens), with one pass rejecting outliers; adjacent lines
-    intersect in the corners, which are distorted back to pixels. Markers whose corners moved far get a
-    second pass centred on the new edges. An edge with too few good samples keeps its previous line; a
-    corner that ends up too far from ArUco's (``EdgeRefineConfig``) keeps ArUco's.
+    edge of every marker, intensity profiles are sampled across the edge (inner 10 %..90 % of it, about
+    one border cell each way along the outward normal, within ``EdgeRefineConfig``'s reach limits) with
+    ONE ``cv2.remap``; the edge lies where each profile crosses half-way between the dark border and the
+    bright quiet zone (sub-pixel, linear interpolation). The edge points are undistorted and a line fitted
+    per edge by total least squares in normalised coordinates (where edges are straight whatever the
+    lens), with one pass rejecting outliers; adjacent lines intersect in the corners, which are distorted
+    back to pixels. Markers whose corners moved far get a second pass centred on the new edges. An edge
+    with too few good samples keeps its previous line; a corner that ends up too far from ArUco's
+    (``EdgeRefineConfig``) keeps ArUco's.
     """
     cfg = config or EdgeRefineConfig()
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
