@@ -206,7 +206,7 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     # every normal points outward, from the dark border to the bright quiet zone
     flip = np.sum(normal * (nxt + c - 2.0 * c.mean(axis=1, keepdims=True)), axis=2) < 0.0
     normal[flip] *= -1.0
-    # Half-width of each edge's profile: one border cell ACROSS that edge (the marker's extent along the
+    # Half-width of each edge's profile: half a border cell ACROSS that edge (the marker's extent along the
     # edge's normal / cells; on a foreshortened floor marker the long edges get short profiles), so the
     # ends sit in the black border and the quiet zone; but at least ``min_reach_px``: the dark and bright
     # levels are read at the ends, and a real camera's edge (blur, demosaicing, JPEG/H.264) spreads 2-3 px
@@ -218,7 +218,7 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     # ... yet never more than ``max_reach_cells``: beyond it a profile on a strongly foreshortened marker
     # (cells under 2.5 px across) reads the data bits and the floor past the quiet zone, which put those
     # edges 0.17 px inside on the simulator's floor flights (0.09 px with the cap)
-    reach = np.minimum(np.clip(cell, cfg.min_reach_px, cfg.max_reach_px), cfg.max_reach_cells * cell)
+    reach = np.minimum(np.clip(0.5 * cell, cfg.min_reach_px, cfg.max_reach_px), cfg.max_reach_cells * cell)
     reach = np.maximum(reach, 1.5)  # (m, 4)
     s_lo, s_hi = cfg.samples_per_edge
     n_s = int(np.clip(length.max() / 2.0, s_lo, s_hi))
@@ -294,7 +294,7 @@ def refine_corners_by_edges_batch(
 
     ``gray``: uint8 image; ``corners_px``: ArUco's corners (distorted pixels, TL, TR, BR, BL). For every
     edge of every marker, intensity profiles are sampled across the edge (inner 10 %..90 % of it, about
-    one border cell each way along the outward normal, within ``EdgeRefineConfig``'s reach limits) with
+    half a border cell each way along the outward normal, within ``EdgeRefineConfig``'s reach limits) with
     ONE ``cv2.remap``; the edge lies where each profile crosses half-way between the dark border and the
     bright quiet zone (sub-pixel, linear interpolation). The edge points are undistorted and a line fitted
     per edge by total least squares in normalised coordinates (where edges are straight whatever the

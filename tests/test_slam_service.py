@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -125,8 +126,12 @@ def test_replay_publishes_pose_map_health_and_liveliness(wall_log, tmp_path):
             proc.kill()
     assert len(poses) >= 10
     assert maps and {1, 2, 3}.issubset(maps[0].ids)
-    m2 = maps[0].marker(2).world_T_marker.t
-    assert np.linalg.norm(m2 - [0.6, 0.0, 0.0]) < 0.03  # course: marker 2 at (0.6, 0, 0)
+    # how far the map has come when the query lands depends on timing: check the accuracy of the last
+    # one the service wrote
+    with open_log(out) as written:
+        last_map = [m.payload for m in written.messages(["/slam/map"])][-1]
+    m2 = next(m for m in wire.decode_map(json.dumps(last_map).encode()).markers if m.marker_id == 2)
+    assert np.linalg.norm(m2.world_T_marker.t - [0.6, 0.0, 0.0]) < 0.03  # course: marker 2 at (0.6, 0, 0)
     # the estimate of the last frames against the rendered truth
     last = poses[-1].estimate
     truth = {1_000_000_000 + i * 33_333_333: t for i, t in enumerate(truths)}[last.stamp_ns]
