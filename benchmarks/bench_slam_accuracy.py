@@ -151,6 +151,7 @@ def corridor_figures(r: dict[str, object], course, noise_px: float) -> None:
     ax.set_xlabel("marker along the corridor")
     ax.set_ylabel("position error (cm, log scale)")
     ax.set_yscale("log")
+    ax.set_ylim(bottom=0.01)  # marker 1 is the origin (error ~0): keep the axis on the others
     ax.set_title(f"30-marker corridor, extra corner noise {noise_px:g} px: error marker by marker")
     ax.grid(True, alpha=0.3)
     ax.legend()
