@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,6 +47,7 @@ class BuildConfig:
     method: str = "batch"
     floor: bool = False
     floor_z_m: float = 0.0
+    use_velocity: bool = True  # the state's velocity as a motion model (when the input has state)
 
     def __post_init__(self) -> None:
         check_dictionary(self.dictionary)
@@ -79,6 +80,7 @@ class BuildConfig:
             dictionary=self.dictionary,
             floor=self.floor,
             floor_z_m=self.floor_z_m,
+            use_velocity=self.use_velocity,
         )
 
 
@@ -101,6 +103,8 @@ class BuildSummary:
     reprojection_rms_px: float  # over every corner used, against the final map and trajectory
     reprojection_max_px: float
     anchored_at_origin: bool
+    corner_sigma_px: float | None = None  # the corner noise the estimator settled on (isam2/batch)
+    velocity_trusted: bool | None = None  # False: the state's velocity disagreed with the camera; None: no use
 
     def lines(self) -> list[str]:
         """A human-readable report, one line each."""
@@ -112,8 +116,15 @@ class BuildSummary:
             + ("" if self.anchored_at_origin else " (origin never seen: anchored at the first marker)"),
             f"reprojection: RMS {self.reprojection_rms_px:.3f} px, max {self.reprojection_max_px:.3f} px",
         ]
+        if self.corner_sigma_px is not None:
+            out.append(f"corner noise (estimated from the residuals): {self.corner_sigma_px:.2f} px")
         if self.state_packets:
             out.append(f"state packets: {self.state_packets}")
+        if self.velocity_trusted is False:
+            out.append(
+                "velocity: the state's velocity disagreed with the camera and was not used "
+                "(check the driver's velocity convention, or pass --no-velocity)"
+            )
         for mid, sigma in sorted(self.marker_position_sigma_m.items()):
             n = self.detections.get(mid, 0)
             out.append(f"  marker {mid}: {n} detections, position sigma {sigma * 1000:.2f} mm")
@@ -243,9 +254,16 @@ def build_map(
     rejections: dict[int, dict[str, int]] = defaultdict(dict)
     for (mid, reason), n in sorted(getattr(estimator, "rejections", {}).items()):
         rejections[mid][reason] = n
-    return _summarise(
+    result = _summarise(
         config.method, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
     )
+    from slam.estimator import MarkerSlam
+
+    if not isinstance(estimator, MarkerSlam):
+        return result
+    trusted = estimator.velocity_trusted if (config.use_velocity and state_packets) else None
+    summary = replace(result.summary, corner_sigma_px=estimator.corner_sigma_px, velocity_trusted=trusted)
+    return replace(result, summary=summary)
 
 
 def _summarise(

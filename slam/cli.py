@@ -51,6 +51,7 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
     b.add_argument("--method", choices=METHODS, default="batch", help="default batch: LM over the full graph")
     b.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
+    b.add_argument("--no-velocity", action="store_true", help="do not use the logged state's velocity")
     b.add_argument("--map", required=True, metavar="OUT.yaml", help="where to write the map")
     b.add_argument("--trajectory", metavar="OUT.tum", help="where to write world_T_cam per frame (TUM)")
     b.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -160,6 +161,7 @@ def run_build(args: argparse.Namespace) -> int:
         origin_mount=args.origin_mount,
         method=args.method,
         floor=args.floor,
+        use_velocity=not args.no_velocity,
     )
     camera = load_camera(args.camera)
     path = Path(args.input)

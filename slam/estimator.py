@@ -119,6 +119,10 @@ class EstimatorConfig:
     velocity_sigma_mps: float = 0.05
     rotation_rate_sigma_radps: float = 1.0  # the state has no gyro rates: rotation is a random walk
     motion_gate_chi2: float = 22.5  # a frame this far (6-dof chi-square, ~99.9 %) from the prediction resets it
+    # If the gate turns down more than half the predictions over this many frames, the state's velocity
+    # is taken to disagree with the camera (a frame or sign convention the driver has wrong, an optical-flow
+    # sensor that has lost the floor) and is not used again in this flight: see ``velocity_trusted``.
+    velocity_check_frames: int = 90
     floor: bool = False
     floor_z_m: float = 0.0
     floor_sigma_rad: float = 0.002
@@ -161,6 +165,8 @@ class EstimatorConfig:
             raise ConfigError("suspect_frames must be >= 1")
         if not (self.velocity_sigma_mps > 0 and self.rotation_rate_sigma_radps > 0):
             raise ConfigError("velocity_sigma_mps and rotation_rate_sigma_radps must be > 0")
+        if self.velocity_check_frames < 1:
+            raise ConfigError("velocity_check_frames must be >= 1")
 
 
 def mount_transform(mount: str) -> Transform:
@@ -291,6 +297,8 @@ class MarkerSlam:
         self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
         self._last: tuple[int, Transform] | None = None  # (stamp_ns, internal_T_cam)
         self._last_index: int | None = None  # its frame
+        self._fused_recent: deque[bool] = deque(maxlen=max(1, self.config.velocity_check_frames))
+        self._velocity_trusted = True
         self._last_cov: np.ndarray | None = None  # its 6x6 covariance, for the velocity prediction
         self._map_version = 0
         self._map_cache: MapEstimate | None = None
@@ -381,6 +389,8 @@ class MarkerSlam:
         internal_T_cam, cov_cam, fused = self._fuse(raw_T_cam, raw_cov, prior)
         if fused:
             rec.motion_from = self._last_index
+        if prior is not None:
+            self._check_velocity(fused)
         used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
         rec.used_ids = used
@@ -530,11 +540,24 @@ class MarkerSlam:
         ip = np.vstack([d.corners_px for d in dets])
         return wp, ip
 
+    @property
+    def velocity_trusted(self) -> bool:
+        """False once the state's velocity has disagreed with the camera too often (it is then unused)."""
+        return self._velocity_trusted
+
+    def _check_velocity(self, fused: bool) -> None:
+        q = self._fused_recent
+        q.append(fused)
+        if len(q) == q.maxlen and sum(q) < 0.5 * len(q):
+            self._velocity_trusted = False
+
     def _predict(self, stamp_ns: int, state: TelloState | None) -> tuple[Transform, np.ndarray] | None:
         """The velocity prediction of this frame's ``internal_T_cam`` and its INFORMATION matrix (6x6,
         right perturbation), from the last pose; None without velocity, a recent pose or its covariance."""
         cfg = self.config
-        if not cfg.use_velocity or state is None or self._last is None or self._last_cov is None:
+        if not (cfg.use_velocity and self._velocity_trusted) or state is None or self._last is None:
+            return None
+        if self._last_cov is None:
             return None
         dt_ns = stamp_ns - self._last[0]
         if not 0 < dt_ns <= cfg.recent_ns or not np.all(np.isfinite(self._last_cov)):
@@ -1134,7 +1157,7 @@ class MarkerSlam:
             self._add_observations(graph, key, obs)
             # the velocity links the frames the online filter fused (a velocity it gated out as
             # contradicting the corners is not trusted here either)
-            if rec.motion_from in in_batch and rec.state is not None:
+            if self._velocity_trusted and rec.motion_from in in_batch and rec.state is not None:
                 n0 = rec.motion_from
                 dt_ns = rec.detections.stamp_ns - self._frames[n0].detections.stamp_ns
                 delta, q = fx.velocity_delta(

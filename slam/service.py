@@ -231,6 +231,8 @@ class SlamService:
             status, message = "degraded", self._failure[1]
         if status is None:
             status = "ok" if st.localised and st.frames else "searching"
+            if not message and not getattr(self.pipeline.estimator, "velocity_trusted", True):
+                message = "the Tello's velocity disagrees with the camera: not used (see --no-velocity)"
         state_age = None if self._last_state is None else (now_ns - self._last_state.stamp_ns) / 1e9
         return wire.Health(
             self.drone,

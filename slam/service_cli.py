@@ -44,6 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--floor", action="store_true", help="every marker lies flat on the floor")
     p.add_argument("--no-attitude", action="store_true", help="do not use the Tello's roll/pitch")
     p.add_argument("--tof", action="store_true", help="use the ToF height above the floor")
+    p.add_argument("--no-velocity", action="store_true", help="do not use the Tello's velocity as a motion model")
     p.add_argument("--map", metavar="MAP.yaml", help="localise against this saved map")
     p.add_argument("--keep-mapping", action="store_true", help="with --map: add markers the map lacks")
     p.add_argument("--name", default="tello1", help="drone name in the zenoh keys (default tello1)")
@@ -79,6 +80,7 @@ def _pipeline(args: argparse.Namespace) -> SlamPipeline:
         floor=args.floor,
         use_attitude=not args.no_attitude,
         use_tof=args.tof,
+        use_velocity=not args.no_velocity,
         prior_map=prior,
         keep_mapping=bool(args.keep_mapping or prior is None),
     )

@@ -38,6 +38,7 @@ def test_the_velocity_smooths_the_per_frame_noise(noisy_frames):
     moving = MarkerSlam(CAM, EstimatorConfig())
     est1, ref1 = run(moving, frames, with_state=True)
     assert len(est1) == len(est0) > 0.9 * len(frames)
+    assert moving.velocity_trusted
     a0, a1 = _ate(est0, ref0), _ate(est1, ref1)
     # Online the error is mostly the young map's, which every frame shares; the frame-to-frame jitter
     # is what the motion model removes.
@@ -69,8 +70,12 @@ def test_a_velocity_that_contradicts_the_corners_is_gated_out():
     est1, ref1 = run(stuck, frames, with_state=True, velocity=False)  # the state says it stands still
     assert len(est1) == len(est0)
     assert _ate(est1, ref1) < 1.2 * _ate(est0, ref0) + 0.002
-    # where the drone really moves it is never fused (only where the path slows to a turn)
+    # where the drone really moves it is never fused (only where the path slows to a turn), and after
+    # velocity_check_frames of that the velocity is no longer used at all, nor in the batch
     assert sum(f.motion_from is not None for f in stuck._frames) < 0.1 * len(frames)
+    assert not stuck.velocity_trusted and honest.velocity_trusted
+    late = [f for f in stuck._frames[stuck.config.velocity_check_frames + 5 :]]
+    assert late and all(f.motion_from is None for f in late)
     _, poses = stuck.batch_optimize(frame_covariances=False)
     assert _positions_ate([p.world_T_cam for p in poses], ref1) < 0.02
 
