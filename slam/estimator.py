@@ -551,6 +551,17 @@ class MarkerSlam:
         if len(q) == q.maxlen and sum(q) < 0.5 * len(q):
             self._velocity_trusted = False
 
+    def _velocity_delta(self, state: TelloState, dt_ns: int) -> tuple[Transform, np.ndarray]:
+        """``cam0_T_cam1`` over ``dt_ns`` from the state's velocity, and its 6x6 covariance."""
+        cfg = self.config
+        return fx.velocity_delta(
+            state.velocity_mps,
+            dt_ns * 1e-9,
+            self.camera.body_T_cam,
+            cfg.velocity_sigma_mps,
+            cfg.rotation_rate_sigma_radps,
+        )
+
     def _predict(self, stamp_ns: int, state: TelloState | None) -> tuple[Transform, np.ndarray] | None:
         """The velocity prediction of this frame's ``internal_T_cam`` and its INFORMATION matrix (6x6,
         right perturbation), from the last pose; None without velocity, a recent pose or its covariance."""
@@ -562,13 +573,7 @@ class MarkerSlam:
         dt_ns = stamp_ns - self._last[0]
         if not 0 < dt_ns <= cfg.recent_ns or not np.all(np.isfinite(self._last_cov)):
             return None
-        delta, q = fx.velocity_delta(
-            state.velocity_mps,
-            dt_ns * 1e-9,
-            self.camera.body_T_cam,
-            cfg.velocity_sigma_mps,
-            cfg.rotation_rate_sigma_radps,
-        )
+        delta, q = self._velocity_delta(state, dt_ns)
         A = adjoint(delta.inverse())
         cov = A @ self._last_cov @ A.T + q
         return self._last[1] * delta, np.linalg.inv(0.5 * (cov + cov.T))
@@ -1160,13 +1165,7 @@ class MarkerSlam:
             if self._velocity_trusted and rec.motion_from in in_batch and rec.state is not None:
                 n0 = rec.motion_from
                 dt_ns = rec.detections.stamp_ns - self._frames[n0].detections.stamp_ns
-                delta, q = fx.velocity_delta(
-                    rec.state.velocity_mps,
-                    dt_ns * 1e-9,
-                    self.camera.body_T_cam,
-                    cfg.velocity_sigma_mps,
-                    cfg.rotation_rate_sigma_radps,
-                )
+                delta, q = self._velocity_delta(rec.state, dt_ns)
                 graph.add(fx.motion_factor(fx.F(n0), key, delta, q))
             in_batch.add(n)
             if rec.keyframe_index is not None:
