@@ -12,9 +12,10 @@ Design (why):
   farther than ``keyframe_translation_m`` / turned more than ``keyframe_rotation_deg`` from every
   keyframe that saw all of the markers now in view. Hovering adds nothing, so the graph (and the update
   cost) grows with the explored space, not with flight time.
-- Other frames are localised against the current map by PnP over the corners of every visible mapped
-  marker (OpenCV's iterative PnP from the best hypothesis), with a 6x6 covariance from the reprojection
-  Jacobian (map uncertainty not included).
+- Every frame is localised against the current map by a Huber-weighted Gauss-Newton over the corners of
+  every visible mapped marker (with gravity), with a 6x6 covariance from the reprojection Jacobian (map
+  uncertainty not included). It starts from a recent pose (moved by the velocity) when that already
+  explains the markers in view; otherwise from the best IPPE hypothesis:
 - IPPE ambiguity: the camera hypothesis of each (marker, candidate) pair is scored by how well it explains
   every mapped marker in view, by agreement with gravity (state roll/pitch) and with the last pose.
   A new marker's candidate must lie flat on the floor (if ``floor``). Without ``floor``, ONE view settles
@@ -45,11 +46,18 @@ Design (why):
 - Optional factors: ``AttitudeFactorPose3`` (gravity from the state's roll/pitch) and a ToF height prior
   on keyframes; the ``floor`` prior on every marker (attitude + z).
 - Velocity (``use_velocity``): the state's body velocity, integrated between consecutive frames, is a
-  motion model. Online it predicts each frame from the last (an iterated Kalman update: the prediction
-  and its covariance enter the frame's Gauss-Newton as a prior; a frame that disagrees beyond
-  ``motion_gate_chi2`` starts afresh), which averages the per-frame corner noise over ~10 frames. In the
-  batch it is a ``BetweenFactorPose3`` between consecutive frames. It is not put between keyframes:
-  over their 0.5-5 s gaps whole-dm/s velocity is a 5-50 cm guess, far weaker than the corners.
+  motion model. Online, each frame is first located on its own (the map, keyframes and new markers are
+  built from that pose: a filtered pose lags the motion and would put the lag into the map); then it is
+  fused with the prediction from the last frame in one information-form Kalman update, which averages
+  the per-frame corner noise over ~10 frames. A frame whose innovation exceeds ``motion_gate_chi2`` (a
+  jump, a map update that moved it, a wrong velocity) is not fused and the filter restarts from it; if
+  most predictions are turned down over ``velocity_check_frames``, the velocity is dropped for the
+  flight (``velocity_trusted``). In the batch, a ``BetweenFactorPose3`` links each pair of frames the
+  online filter fused. Not between keyframes: over their 0.5-5 s gaps whole-dm/s velocity is a 5-50 cm
+  guess, far weaker than the corners.
+- Corner noise (``adapt_corner_sigma``): pooled PnP residuals of clean frames give the corner sigma new
+  corner factors and the per-frame covariances use, so corners are weighed right against the state's
+  factors and the motion model whatever the camera's blur and compression.
 - ``batch_optimize`` rebuilds the graph with EVERY localised frame as a node and runs Levenberg-Marquardt
   from the incremental solution.
 
