@@ -223,7 +223,12 @@ def build_map(
         per_frame.append(dets)
         seen.update(dets.ids)
         border.update(dets.rejected_near_border)
-        pose = estimator.update(dets, state)
+        try:
+            pose = estimator.update(dets, state)
+        except RuntimeError as e:  # gtsam's (e.g. an indeterminate system): say where, not just what
+            raise EstimatorError(
+                f"the estimator failed on frame {n_frames} (stamp {dets.stamp_ns} ns): {_gtsam_reason(e)}"
+            ) from e
         if pose is not None:
             online.append(pose)
         if progress is not None:
@@ -236,16 +241,19 @@ def build_map(
     if not seen:
         rej = f" ({sum(border.values())} detections were dropped by the border rule)" if border else ""
         raise EstimatorError(f"no {config.dictionary} marker found in {n_frames} frames{rej}")
+    method_used = config.method
     if config.method == "isam2" or not hasattr(estimator, "batch_optimize"):
         map_estimate = estimator.current_map()
         trajectory = online
     else:
         try:
             map_estimate, trajectory = estimator.batch_optimize(frame_covariances=False)  # TUM has none
-        except EstimatorError:
+        except (EstimatorError, RuntimeError) as e:
             if not online:
-                raise
+                raise EstimatorError(f"the batch optimisation failed: {_gtsam_reason(e)}") from e
+            # the incremental solution stands; the summary says which method produced it
             map_estimate, trajectory = estimator.current_map(), online
+            method_used = f"isam2 (the batch optimisation failed: {_gtsam_reason(e)})"
     if not map_estimate.markers:
         raise EstimatorError(
             f"markers were seen ({', '.join(map(str, sorted(seen)))}) but none could be mapped "
@@ -255,7 +263,7 @@ def build_map(
     for (mid, reason), n in sorted(getattr(estimator, "rejections", {}).items()):
         rejections[mid][reason] = n
     result = _summarise(
-        config.method, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
+        method_used, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
     )
     from slam.estimator import MarkerSlam
 
@@ -264,6 +272,12 @@ def build_map(
     trusted = estimator.velocity_trusted if (config.use_velocity and state_packets) else None
     summary = replace(result.summary, corner_sigma_px=estimator.corner_sigma_px, velocity_trusted=trusted)
     return replace(result, summary=summary)
+
+
+def _gtsam_reason(e: BaseException) -> str:
+    """The first line of an exception's text (gtsam's run to a paragraph of advice)."""
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return " ".join(lines[:2]) if lines else type(e).__name__
 
 
 def _summarise(

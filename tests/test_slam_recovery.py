@@ -70,3 +70,41 @@ def test_offline_the_failure_is_raised() -> None:
     pipe.estimator.update = boom
     with pytest.raises(RuntimeError, match="gtsam failed"):
         pipe.process_detections(fd)
+
+
+def _detection_inputs(seed: int):
+    from slam.inputs import InputFrame
+
+    course = thesis1()
+    frames = frames_for(course, floor_path(course, step=0.03), seed=seed)
+    return [InputFrame(fd.stamp_ns, detections=fd) for fd, _ in frames]
+
+
+def test_map_build_names_the_frame_where_gtsam_failed(monkeypatch) -> None:
+    from slam.build import BuildConfig, build_map
+
+    inputs = _detection_inputs(23)
+    real = MarkerSlam.update
+    calls = []
+
+    def failing(self, frame, state=None):
+        calls.append(frame.stamp_ns)
+        if len(calls) == 7:
+            raise RuntimeError("\nIndeterminate linear system detected while working near variable\n42.\n\nThrown when")
+        return real(self, frame, state)
+
+    monkeypatch.setattr(MarkerSlam, "update", failing)
+    with pytest.raises(EstimatorError, match=r"failed on frame 7 \(stamp \d+ ns\): Indeterminate linear system"):
+        build_map(inputs, CAM, BuildConfig(dictionary=thesis1().dictionary))
+
+
+def test_map_build_falls_back_to_the_incremental_map_when_the_batch_fails(monkeypatch) -> None:
+    from slam.build import BuildConfig, build_map
+
+    def failing(self, *args, **kw):
+        raise RuntimeError("Indeterminate linear system detected while working near variable 7.")
+
+    monkeypatch.setattr(MarkerSlam, "batch_optimize", failing)
+    result = build_map(_detection_inputs(24), CAM, BuildConfig(dictionary=thesis1().dictionary))
+    assert result.summary.method.startswith("isam2 (the batch optimisation failed: Indeterminate")
+    assert len(result.map.markers) >= 4 and result.trajectory
