@@ -189,10 +189,23 @@ class _Frame:
     detections: FrameDetections
     state: TelloState | None
     internal_T_cam: Transform | None = None
-    used_ids: tuple[int, ...] = ()
     keyframe_index: int | None = None
     motion_from: int | None = None  # the frame whose pose the velocity predicted this one from (it agreed)
-    used_gens: dict[int, int] = field(default_factory=dict)  # key generation of each marker used
+    used_gens: dict[int, int] = field(default_factory=dict)  # marker id -> key generation it was used at
+
+    @property
+    def used_ids(self) -> tuple[int, ...]:
+        return tuple(sorted(self.used_gens))
+
+
+@dataclass(frozen=True)
+class _Track:
+    """The last located frame: what the next frame is predicted from."""
+
+    stamp_ns: int
+    internal_T_cam: Transform
+    covariance: np.ndarray  # 6x6, right perturbation
+    frame_index: int
 
 
 @dataclass
@@ -284,6 +297,8 @@ class MarkerSlam:
         self._sigma_px = self.config.corner_sigma_px
         self._noise = fx.corner_noise(self._sigma_px, self.config.huber_k)
         self._residuals: deque[tuple[float, int]] = deque(maxlen=self.config.corner_sigma_window)
+        self._residual_sq_px2 = 0.0  # sums over ``_residuals``, kept as frames come and go
+        self._residual_dof = 0
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
@@ -303,11 +318,9 @@ class MarkerSlam:
         self._marker_factors: dict[int, list[int]] = {}  # iSAM2 indices of each marker's corner factors
         self._bad_streak: dict[int, int] = {}
         self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
-        self._last: tuple[int, Transform] | None = None  # (stamp_ns, internal_T_cam)
-        self._last_index: int | None = None  # its frame
+        self._last: _Track | None = None
         self._fused_recent: deque[bool] = deque(maxlen=max(1, self.config.velocity_check_frames))
         self._velocity_trusted = True
-        self._last_cov: np.ndarray | None = None  # its 6x6 covariance, for the velocity prediction
         self._map_version = 0
         self._map_cache: MapEstimate | None = None
         self._prior_cov: dict[int, np.ndarray] = {}
@@ -396,16 +409,13 @@ class MarkerSlam:
             self._check_keyframe_residuals(frame.stamp_ns, rec.keyframe_index, loc.used, new)
         internal_T_cam, cov_cam, fused = self._fuse(raw_T_cam, raw_cov, prior)
         if fused:
-            rec.motion_from = self._last_index
+            assert self._last is not None  # a prediction came from it
+            rec.motion_from = self._last.frame_index
         if prior is not None:
             self._check_velocity(fused)
-        used = tuple(sorted({d.marker_id for d in loc.used} | {d.marker_id for d, _ in new}))
         rec.internal_T_cam = internal_T_cam
-        rec.used_ids = used
-        rec.used_gens = {i: self._gen.get(i, 0) for i in used}
-        self._last = (frame.stamp_ns, internal_T_cam)
-        self._last_cov = cov_cam
-        self._last_index = len(self._frames) - 1
+        rec.used_gens = {i: self._gen.get(i, 0) for i in used_ids | {d.marker_id for d, _ in new}}
+        self._last = _Track(frame.stamp_ns, internal_T_cam, cov_cam, len(self._frames) - 1)
         W = self.world_T_internal()
         world_T_cam = W * internal_T_cam
         cam_T_body = self.camera.body_T_cam.inverse()
@@ -416,7 +426,7 @@ class MarkerSlam:
             world_T_cam=world_T_cam,
             covariance_body=A @ cov_cam @ A.T,
             covariance_cam=cov_cam,
-            markers_seen=tuple(sorted(used)),
+            markers_seen=rec.used_ids,
             keyframe=keyframe,
             reprojection_rms_px=loc.rms_px,
             extra={"isam_ms": isam_ms},
@@ -456,9 +466,10 @@ class MarkerSlam:
         view is counted for confirmation (the pose comes from the marker itself)."""
         cfg = self.config
         stamp_ns = rec.detections.stamp_ns
-        if not cfg.track_pending or self._last is None or not 0 <= stamp_ns - self._last[0] <= cfg.recent_ns:
+        recent = self._recent(stamp_ns)
+        if not cfg.track_pending or recent is None:
             return None
-        last = self._last[1]
+        last = recent.internal_T_cam
         best: tuple[float, Transform, np.ndarray, np.ndarray] | None = None
         for d in dets:
             pend = self._pending.get(d.marker_id)
@@ -483,9 +494,7 @@ class MarkerSlam:
         if rms > cfg.max_reprojection_px:
             return None
         rec.internal_T_cam = internal_T_cam
-        self._last = (stamp_ns, internal_T_cam)
-        self._last_cov = cov
-        self._last_index = len(self._frames) - 1
+        self._last = _Track(stamp_ns, internal_T_cam, cov, len(self._frames) - 1)
         return self._pose_estimate(stamp_ns, internal_T_cam, cov, (), False, rms)
 
     # ---------------------------------------------------------------------------------------------
@@ -570,21 +579,24 @@ class MarkerSlam:
             cfg.rotation_rate_sigma_radps,
         )
 
+    def _recent(self, stamp_ns: int) -> _Track | None:
+        """The last located frame if it is at most ``recent_ns`` old (it then predicts this one)."""
+        last = self._last
+        return last if last is not None and 0 <= stamp_ns - last.stamp_ns <= self.config.recent_ns else None
+
     def _predict(self, stamp_ns: int, state: TelloState | None) -> tuple[Transform, np.ndarray] | None:
-        """The velocity prediction of this frame's ``internal_T_cam`` and its INFORMATION matrix (6x6,
-        right perturbation), from the last pose; None without velocity, a recent pose or its covariance."""
-        cfg = self.config
-        if not (cfg.use_velocity and self._velocity_trusted) or state is None or self._last is None:
+        """The velocity prediction of this frame's ``internal_T_cam`` and its covariance (6x6, right
+        perturbation), from the last pose; None without velocity, a recent pose or a finite covariance."""
+        recent = self._recent(stamp_ns)
+        if not (self.config.use_velocity and self._velocity_trusted) or state is None or recent is None:
             return None
-        if self._last_cov is None:
-            return None
-        dt_ns = stamp_ns - self._last[0]
-        if not 0 < dt_ns <= cfg.recent_ns or not np.all(np.isfinite(self._last_cov)):
+        dt_ns = stamp_ns - recent.stamp_ns
+        if dt_ns == 0 or not np.all(np.isfinite(recent.covariance)):
             return None
         delta, q = self._velocity_delta(state, dt_ns)
         A = adjoint(delta.inverse())
-        cov = A @ self._last_cov @ A.T + q
-        return self._last[1] * delta, np.linalg.inv(0.5 * (cov + cov.T))
+        cov = A @ recent.covariance @ A.T + q
+        return recent.internal_T_cam * delta, 0.5 * (cov + cov.T)
 
     def _fuse(
         self, raw_T_cam: Transform, raw_cov: np.ndarray, prior: tuple[Transform, np.ndarray] | None
@@ -596,13 +608,14 @@ class MarkerSlam:
         the filter restarts from it."""
         if prior is None or not np.all(np.isfinite(raw_cov)):
             return raw_T_cam, raw_cov, False
-        predicted, info_p = prior
+        predicted, cov_p = prior
         e0 = _prior_residual(raw_T_cam, predicted)
         J = np.eye(6)
         J[3:, 3:] = predicted.R.T @ raw_T_cam.R
-        S = J @ raw_cov @ J.T + np.linalg.inv(info_p)
+        S = J @ raw_cov @ J.T + cov_p
         if float(e0 @ np.linalg.solve(S, e0)) > self.config.motion_gate_chi2:
             return raw_T_cam, raw_cov, False
+        info_p = np.linalg.inv(cov_p)
         H = np.linalg.inv(raw_cov) + J.T @ info_p @ J
         cov = np.linalg.inv(H)
         xi = -cov @ (J.T @ info_p @ e0)
@@ -626,9 +639,8 @@ class MarkerSlam:
             known.append(d)
         if not known:
             return None
-        last = None
-        if self._last is not None and 0 <= stamp_ns - self._last[0] <= self.config.recent_ns:
-            last = self._last[1]
+        recent = self._recent(stamp_ns)
+        last = None if recent is None else recent.internal_T_cam
         wp, ip = self._world_corners(known)
         start = last if predicted is None else predicted
         # Tracking: a recent pose (moved by the velocity when there is one) that already explains the
@@ -675,10 +687,16 @@ class MarkerSlam:
         cfg = self.config
         if not cfg.adapt_corner_sigma or dof <= 0:
             return
-        self._residuals.append((sum_sq_px2, dof))
-        if len(self._residuals) < min(30, cfg.corner_sigma_window):
+        q = self._residuals
+        if len(q) == q.maxlen:  # the oldest leaves the window
+            self._residual_sq_px2 -= q[0][0]
+            self._residual_dof -= q[0][1]
+        q.append((sum_sq_px2, dof))
+        self._residual_sq_px2 += sum_sq_px2
+        self._residual_dof += dof
+        if len(q) < min(30, cfg.corner_sigma_window):
             return
-        pooled = math.sqrt(sum(r for r, _ in self._residuals) / sum(n for _, n in self._residuals))
+        pooled = math.sqrt(max(self._residual_sq_px2, 0.0) / self._residual_dof)
         sigma = min(max(pooled, cfg.corner_sigma_min_px), cfg.corner_sigma_max_px)
         # new noise models only when it has moved: factors of one keyframe share one model
         if abs(sigma - self._sigma_px) > 0.05 * self._sigma_px:
@@ -875,7 +893,6 @@ class MarkerSlam:
                 used = [d for d in rec.detections.detections if d.marker_id in ids]
                 self._add_keyframe(rec.internal_T_cam, used, [(v.detection, chosen)], rec.state)
                 rec.keyframe_index = len(self._keyframes) - 1
-            rec.used_ids = tuple(sorted(set(rec.used_ids) | {i}))
             rec.used_gens[i] = self._gen.get(i, 0)
             added.append(i)
         for i in added:
