@@ -192,6 +192,7 @@ def build_map(
     Raises EstimatorError when no marker is found at all, or none could be mapped.
     """
     from slam.detect import MarkerDetector
+    from slam.estimator import MarkerSlam, failure_reason
 
     detector: MarkerDetector | None = None
     estimator = None
@@ -227,7 +228,7 @@ def build_map(
             pose = estimator.update(dets, state)
         except RuntimeError as e:  # gtsam's (e.g. an indeterminate system): say where, not just what
             raise EstimatorError(
-                f"the estimator failed on frame {n_frames} (stamp {dets.stamp_ns} ns): {_gtsam_reason(e)}"
+                f"the estimator failed on frame {n_frames} (stamp {dets.stamp_ns} ns): {failure_reason(e)}"
             ) from e
         if pose is not None:
             online.append(pose)
@@ -250,10 +251,10 @@ def build_map(
             map_estimate, trajectory = estimator.batch_optimize(frame_covariances=False)  # TUM has none
         except (EstimatorError, RuntimeError) as e:
             if not online:
-                raise EstimatorError(f"the batch optimisation failed: {_gtsam_reason(e)}") from e
+                raise EstimatorError(f"the batch optimisation failed: {failure_reason(e)}") from e
             # the incremental solution stands; the summary says which method produced it
             map_estimate, trajectory = estimator.current_map(), online
-            method_used = f"isam2 (the batch optimisation failed: {_gtsam_reason(e)})"
+            method_used = f"isam2 (the batch optimisation failed: {failure_reason(e)})"
     if not map_estimate.markers:
         raise EstimatorError(
             f"markers were seen ({', '.join(map(str, sorted(seen)))}) but none could be mapped "
@@ -265,19 +266,11 @@ def build_map(
     result = _summarise(
         method_used, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
     )
-    from slam.estimator import MarkerSlam
-
     if not isinstance(estimator, MarkerSlam):
         return result
     trusted = estimator.velocity_trusted if (config.use_velocity and state_packets) else None
     summary = replace(result.summary, corner_sigma_px=estimator.corner_sigma_px, velocity_trusted=trusted)
     return replace(result, summary=summary)
-
-
-def _gtsam_reason(e: BaseException) -> str:
-    """The first line of an exception's text (gtsam's run to a paragraph of advice)."""
-    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-    return " ".join(lines[:2]) if lines else type(e).__name__
 
 
 def _summarise(

@@ -177,6 +177,12 @@ class EstimatorConfig:
             raise ConfigError("velocity_check_frames must be >= 1")
 
 
+def failure_reason(e: BaseException) -> str:
+    """The first lines of an exception's text (gtsam's run on to a paragraph of advice)."""
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return " ".join(lines[:2]) if lines else type(e).__name__
+
+
 def mount_transform(mount: str) -> Transform:
     """``world_T_marker`` of the origin marker: identity on the floor, +90 deg about x on a wall."""
     return Transform.identity() if mount == "floor" else Transform(rot_x(math.pi / 2), np.zeros(3))

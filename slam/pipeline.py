@@ -17,7 +17,7 @@ import numpy as np
 
 from slam.chain import ChainConfig, ChainSlam
 from slam.detect import DetectorConfig, MarkerDetector
-from slam.estimator import EstimatorConfig, MarkerSlam
+from slam.estimator import EstimatorConfig, MarkerSlam, failure_reason
 from slam.types import FrameDetections, MapEstimate, PoseEstimate
 from tellonav.camera import CameraModel
 from tellonav.errors import ConfigError, EstimatorError
@@ -52,7 +52,7 @@ class SlamPipeline:
         self.recover = recover and method == "isam2"
         self._estimator_config = estimator
         self.failures: list[EstimatorError] = []
-        self._last_map: MapEstimate | None = None
+        self.last_map: MapEstimate | None = None  # the newest map a step returned (kept across restarts)
         self.detector = MarkerDetector(detector)
         if method == "isam2":
             self.estimator: MarkerSlam | ChainSlam = MarkerSlam(camera, estimator)
@@ -77,7 +77,7 @@ class SlamPipeline:
             if self.estimator.map_version != self._map_version_published:
                 self._map_version_published = self.estimator.map_version
                 new_map = self.estimator.current_map()
-                self._last_map = new_map
+                self.last_map = new_map
         except Exception as e:  # any estimator failure: see the module docstring
             if not self.recover:
                 raise
@@ -85,9 +85,10 @@ class SlamPipeline:
         return StepResult(frame, estimate, new_map)
 
     def _restart(self, stamp_ns: int, cause: Exception) -> EstimatorError:
-        prior = self._last_map if self._last_map is not None and self._last_map.markers else None
+        prior = self.last_map if self.last_map is not None and self.last_map.markers else None
         kept = f"restarted on the last map ({len(prior.markers)} markers)" if prior else "restarted empty"
-        err = EstimatorError(f"estimator failed at stamp {stamp_ns} ns ({type(cause).__name__}: {cause}); {kept}")
+        reason = f"{type(cause).__name__}: {failure_reason(cause)}"
+        err = EstimatorError(f"estimator failed at stamp {stamp_ns} ns ({reason}); {kept}")
         err.__cause__ = cause
         self.failures.append(err)
         config = replace(self._estimator_config, prior_map=prior, keep_mapping=True)

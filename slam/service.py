@@ -158,8 +158,12 @@ class SlamService:
         self.drone = publisher.drone if publisher else "replay"
         self._last_health_ns = 0
         self._last_state: TelloState | None = None
-        self.last_map: MapEstimate | None = None
         self._failure: tuple[int, str] | None = None  # (clock_ns, message) of the newest estimator failure
+
+    @property
+    def last_map(self) -> MapEstimate | None:
+        """The newest map the service published."""
+        return self.pipeline.last_map
 
     def on_state(self, state: TelloState) -> None:
         self.pipeline.on_state(state)
@@ -190,8 +194,6 @@ class SlamService:
                 self.publisher.pose(wire.encode_pose(self.drone, est, latency_ms))
             if result.map is not None:
                 self.publisher.map(wire.encode_map(self.drone, result.map))
-        if result.map is not None:
-            self.last_map = result.map
         if self.flight_log is not None:
             self._log(result, latency_ms, (t1 - t0) / 1e6)
         self.stats.add(frame.stamp_ns, latency_ms, est is not None)
