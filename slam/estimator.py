@@ -268,6 +268,16 @@ def pnp_covariance(
     return np.linalg.inv(info + 1e-12 * np.eye(6))
 
 
+def marker_rms_px(
+    camera: CameraModel, cam_T_world: Transform, world_corners: np.ndarray, corners_px: np.ndarray
+) -> float:
+    """RMS reprojection error (px) of one marker's corners seen from ``cam_T_world``; inf if one is behind."""
+    if np.any(cam_T_world.apply(world_corners)[:, 2] <= 0):
+        return math.inf
+    px = reprojection_px(camera, cam_T_world, world_corners)
+    return float(np.sqrt(np.mean(np.sum((px - corners_px) ** 2, axis=1))))
+
+
 def _prior_residual(T: Transform, predicted: Transform) -> np.ndarray:
     """``Log(predicted^-1 T)`` to first order, rotation then translation (in the predicted frame)."""
     return np.concatenate([so3_log(predicted.R.T @ T.R), predicted.R.T @ (T.t - predicted.t)])
@@ -495,8 +505,7 @@ class MarkerSlam:
         if best is None:
             return None
         internal_T_cam, cov = self._refine(best[1], best[2], best[3], up_cam)
-        px = reprojection_px(self.camera, internal_T_cam.inverse(), best[2])
-        rms = float(np.sqrt(np.mean(np.sum((px - best[3]) ** 2, axis=1))))
+        rms = marker_rms_px(self.camera, internal_T_cam.inverse(), best[2], best[3])
         if rms > cfg.max_reprojection_px:
             return None
         rec.internal_T_cam = internal_T_cam
@@ -944,11 +953,7 @@ class MarkerSlam:
                 .inverse()
                 .apply(marker_corners(d.size_m))
             )
-            if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
-                rms[i] = math.inf
-                continue
-            px = reprojection_px(self.camera, cam_T_int, wp)
-            rms[i] = float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1))))
+            rms[i] = marker_rms_px(self.camera, cam_T_int, wp, d.corners_px)
         thr = self.config.max_reprojection_px
         good = [i for i, r in rms.items() if r <= thr]
         if not good:
@@ -1257,11 +1262,8 @@ class MarkerSlam:
             wp, ip = self._world_corners(others)
             internal_T_cam, _ = self._refine(internal_T_cam, wp, ip, self._up_cam(rec.state))
         wp = self._markers[d.marker_id].apply(marker_corners(d.size_m))
-        cam_T_int = internal_T_cam.inverse()
-        if np.any(cam_T_int.apply(wp)[:, 2] <= 0):
-            return False
-        px = reprojection_px(self.camera, cam_T_int, wp)
-        return float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1)))) <= self.config.max_reprojection_px
+        rms = marker_rms_px(self.camera, internal_T_cam.inverse(), wp, d.corners_px)
+        return rms <= self.config.max_reprojection_px
 
     def _world_T_internal_from(self, internal_markers: dict[int, Transform]) -> Transform:
         if self.prior_map is not None or self._anchor_id in (None, self.config.origin_id):
