@@ -52,6 +52,7 @@ class BuildConfig:
     floor: bool = False
     floor_z_m: float = 0.0
     use_velocity: bool = True  # the state's velocity as a motion model (when the input has state)
+    border_margin: float = DetectorConfig.border_fraction  # the border rule's, of width/height; 0: off
 
     def __post_init__(self) -> None:
         check_dictionary(self.dictionary)
@@ -69,9 +70,15 @@ class BuildConfig:
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         object.__setattr__(self, "marker_sizes_m", dict(self.marker_sizes_m))
+        self.detector_config()  # the detector checks its own settings (the border margin's range)
 
     def detector_config(self) -> DetectorConfig:
-        return DetectorConfig(dictionary=self.dictionary, marker_size_m=self.marker_size_m, sizes_m=self.marker_sizes_m)
+        return DetectorConfig(
+            dictionary=self.dictionary,
+            marker_size_m=self.marker_size_m,
+            sizes_m=self.marker_sizes_m,
+            border_fraction=self.border_margin,
+        )
 
     def estimator_config(self) -> EstimatorConfig:
         """The estimator's defaults, with the settings map build shares with it (same names)."""
@@ -99,6 +106,7 @@ class BuildSummary:
     anchored_at_origin: bool
     corner_sigma_px: float | None = None  # the corner noise the estimator settled on (isam2/batch)
     velocity_trusted: bool | None = None  # False: the state's velocity disagreed with the camera; None: no use
+    border_margin: float = DetectorConfig.border_fraction  # the border rule's, of the image's width/height
 
     def lines(self) -> list[str]:
         """A human-readable report, one line each."""
@@ -127,7 +135,11 @@ class BuildSummary:
             out.append("not mapped (seen but never accepted): " + ", ".join(map(str, unmapped)))
         if self.rejected_near_border:
             items = ", ".join(f"{k}: {v}" for k, v in sorted(self.rejected_near_border.items()))
-            out.append(f"rejected by the border rule (id: detections): {items}")
+            # a single photo loses such a marker for good: say how to keep it
+            out.append(
+                f"rejected by the border rule (id: detections): {items} (a corner within "
+                f"{self.border_margin * 100:g} % of the image's edge; --border-margin 0 keeps them)"
+            )
         if self.detections_unused:
             items = ", ".join(f"{k}: {v}" for k, v in sorted(self.detections_unused.items()))
             out.append(f"detections left out by the estimator (ambiguous pose / flip, inconsistent) (id: n): {items}")
@@ -222,7 +234,12 @@ def build_map(
         method_used, camera, map_estimate, list(trajectory), per_frame, seen, border, state_packets, dict(rejections)
     )
     trusted = estimator.velocity_trusted if (config.use_velocity and state_packets) else None
-    summary = replace(result.summary, corner_sigma_px=estimator.corner_sigma_px, velocity_trusted=trusted)
+    summary = replace(
+        result.summary,
+        corner_sigma_px=estimator.corner_sigma_px,
+        velocity_trusted=trusted,
+        border_margin=config.border_margin,
+    )
     return replace(result, summary=summary)
 
 

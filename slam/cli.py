@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TextIO
 
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
+from slam.detect import BORDER_MARGIN, DetectorConfig
 from slam.export import FORMATS, export_map
 from slam.inputs import LOG_SUFFIXES, detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
 from slam.mapfile import load_map, save_map, write_text_atomic
@@ -49,6 +50,7 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
                    help=f"marker side, {MARKER_SIZE} (default 0.0957)")
     b.add_argument("--marker-sizes", type=marker_sizes_arg, default={}, metavar="ID=M,...",
                    help="per-id sizes, e.g. 3=0.15,7=0.2")
+    add_border_margin(b)
     b.add_argument("--fps", type=finite_float(0.01, 1000, "frames/s"), default=30.0,
                    help="stamps of images/videos: index / fps, [0.01, 1000] frames/s (default 30)")
     b.add_argument("--origin", type=int_range(0), default=1, metavar="ID",
@@ -144,6 +146,16 @@ def _estimated_frames(path: Path) -> int | None:
 # --- commands -----------------------------------------------------------------------------------------
 
 
+def add_border_margin(parser: argparse.ArgumentParser) -> None:
+    """``--border-margin FRACTION``, the detector's border rule (also ``tellonav slam``'s)."""
+    default = DetectorConfig.border_fraction
+    parser.add_argument(
+        "--border-margin", type=in_range(BORDER_MARGIN), default=default, metavar="FRACTION",
+        help=f"drop a marker with a corner within this fraction of the image's width/height from its edge, "
+        f"{BORDER_MARGIN} (default {default:g}, the thesis's rule; 0 keeps them all, e.g. for a single photo)",
+    )
+
+
 def marker_sizes_arg(text: str) -> dict[int, float]:
     """``--marker-sizes ID=M,...`` checked while parsing (also ``tellonav slam``'s)."""
     try:
@@ -190,6 +202,7 @@ def run_build(args: argparse.Namespace) -> int:
         method=args.method,
         floor=args.floor,
         use_velocity=not args.no_velocity,
+        border_margin=args.border_margin,
     )
     camera = load_camera(args.camera)
     path = Path(args.input)

@@ -26,6 +26,7 @@ import numpy as np
 
 from slam.types import FrameDetections, MarkerDetection, PoseCandidate
 from tellonav.camera import CameraModel
+from tellonav.config import Range
 from tellonav.errors import ConfigError, InputError
 from tellonav.geometry import Transform
 from tellonav.markers import aruco_dictionary, check_dictionary, marker_corners
@@ -36,6 +37,11 @@ REFINE_METHODS = {
     "CONTOUR": cv2.aruco.CORNER_REFINE_CONTOUR,
     "APRILTAG": cv2.aruco.CORNER_REFINE_APRILTAG,
 }
+
+# The border rule's margin, a fraction of the image's width (x) and height (y). The thesis's 0.02 is the
+# default for flights: a marker cut off by the frame gives a poor pose, and the next frames see it whole.
+# A single photo has no next frame, so 0 (rule off) is allowed; a quarter already leaves only the centre.
+BORDER_MARGIN = Range(0.0, 0.25, "of the image's width and height")
 
 
 @dataclass(frozen=True)
@@ -68,8 +74,8 @@ class DetectorConfig:
             raise ConfigError(f"corner_refinement {self.corner_refinement!r}: one of {', '.join(REFINE_METHODS)}")
         if not self.marker_size_m > 0 or any(not s > 0 for s in self.sizes_m.values()):
             raise ConfigError("marker sizes must be > 0 m")
-        if not 0.0 <= self.border_fraction < 0.5:
-            raise ConfigError(f"border_fraction must be in [0, 0.5), got {self.border_fraction}")
+        if self.border_fraction not in BORDER_MARGIN:
+            raise ConfigError(f"border margin {BORDER_MARGIN.requirement()}, got {self.border_fraction}")
         wins = tuple(int(x) for x in self.threshold_windows_px)
         steps = {b - a for a, b in itertools.pairwise(wins)}
         if not wins or any(x < 3 or x % 2 == 0 for x in wins) or len(steps) > 1 or min(steps, default=1) <= 0:

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from slam.cli import check_marker_ids, marker_sizes_arg
+from slam.cli import add_border_margin, check_marker_ids, marker_sizes_arg
 from slam.detect import DetectorConfig
 from slam.estimator import EstimatorConfig
 from slam.pipeline import METHODS, SlamPipeline
@@ -43,6 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"marker side, {MARKER_SIZE} (default 0.0957)")
     p.add_argument("--marker-sizes", type=marker_sizes_arg, default={}, metavar="ID=M,...",
                    help="per-id sizes, e.g. 3=0.15,7=0.2")
+    add_border_margin(p)
     p.add_argument("--origin", type=int_range(0), default=1, metavar="ID")
     p.add_argument("--origin-mount", choices=("floor", "wall"), default="floor")
     p.add_argument("--method", choices=METHODS, default="isam2")
@@ -82,7 +83,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _pipeline(args: argparse.Namespace) -> SlamPipeline:
     check_marker_ids(args.dictionary, args.origin, args.marker_sizes)
     camera = load_camera(args.camera)
-    detector = DetectorConfig(dictionary=args.dictionary, marker_size_m=args.marker_size, sizes_m=args.marker_sizes)
+    detector = DetectorConfig(
+        dictionary=args.dictionary,
+        marker_size_m=args.marker_size,
+        sizes_m=args.marker_sizes,
+        border_fraction=args.border_margin,
+    )
     prior = None
     if args.map:
         from slam.mapfile import load_map

@@ -430,6 +430,7 @@ slam-duration-inf | --duration: must be a finite number in [0, 1e+09] s, got inf
 slam-duration-nan | --duration: must be a finite number in [0, 1e+09] s, got nan | @slam --duration nan
 slam-duration-huge | --duration: must be a finite number in [0, 1e+09] s, got 1e300 | @slam --duration 1e300
 slam-origin-outside | --origin: marker 500 is not in DICT_7X7_100 (0..99) | @slam --origin 500
+slam-border-margin-nan | --border-margin: must be a finite number in [0, 0.25] of the image's width and height, got nan | @slam --border-margin nan
 slam-dictionary | --dictionary: unknown dictionary 'DICT_BOGUS' | @slam --dictionary DICT_BOGUS
 slam-name | --name: drone name 'a/b' | @slam --name a/b
 slam-listen | --listen: 'nowhere' is not a zenoh endpoint | @slam --listen nowhere
@@ -449,6 +450,8 @@ build-fps-nan | --fps: must be a finite number in [0.01, 1000] frames/s, got nan
 build-marker-size-inf | --marker-size: must be a finite number in [0.01, 2] m, got inf | @build --marker-size inf
 build-marker-sizes-twice | --marker-sizes: id 3 is given twice | @build --marker-sizes 3=0.1,3=0.2
 build-origin | --origin: marker 100 is not in DICT_7X7_100 (0..99) | @build --origin 100
+build-border-margin-big | --border-margin: must be a finite number in [0, 0.25] of the image's width and height, got 0.5 | @build --border-margin 0.5
+build-border-margin-negative | --border-margin: must be a finite number in [0, 0.25] of the image's width and height, got -0.01 | @build --border-margin -0.01
 build-dictionary | --dictionary: unknown dictionary 'DICT_6X6_7' | @build --dictionary DICT_6X6_7
 build-map-dir | --map: {dir} is a directory, not a file to write | map build {image} --camera {camera} --map {dir}
 build-map-nofolder | --map: {out}/no/m.yaml: the folder {out}/no does not exist | map build {image} --camera {camera} --map {out}/no/m.yaml

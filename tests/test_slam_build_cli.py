@@ -121,6 +121,49 @@ def test_raspicam_photo_end_to_end(testdata: Path, tmp_path: Path) -> None:
     assert cam_T_107.angle_to(ref[107]) < math.radians(1.0)
 
 
+def test_border_margin_keeps_the_marker_a_single_photo_loses(
+    testdata: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    photo = testdata / "fiducials_photos" / "raspicam_frame.jpg"
+    cam = tmp_path / "raspicam.yaml"
+    cam.write_text(RASPICAM_YAML)
+    common: list[str | Path] = [photo, "--camera", cam, "--dictionary", "DICT_5X5_1000", "--marker-size", "0.14"]
+    common += ["--origin", "107"]
+
+    def build(out: Path, *extra: str) -> int:
+        return main([str(a) for a in ["map", "build", *common, *extra, "--map", out]])
+
+    # the default (the thesis's 2 %) drops 103, whose corner is 10 px from the left edge, and names it
+    assert build(tmp_path / "m2.yaml") == 0
+    out = capsys.readouterr().out
+    assert "rejected by the border rule (id: detections): 103: 1 (a corner within 2 % of the image's edge; " \
+        "--border-margin 0 keeps them)" in out
+    assert load_map(tmp_path / "m2.yaml").ids == (100, 106, 107, 110, 111, 112)
+    # margin 0: the rule is off and all seven are mapped
+    assert build(tmp_path / "m0.yaml", "--border-margin", "0") == 0
+    out = capsys.readouterr().out
+    assert "markers: 7 mapped" in out and "border rule" not in out
+    m = load_map(tmp_path / "m0.yaml")
+    assert m.ids == (100, 103, 106, 107, 110, 111, 112)
+    # 103 where the third-party detector put it, relative to the origin 107: within 2 %. Its corners are
+    # ArUco's, biased toward the centre (1-3.5 % too far, ECOSYSTEM-NOTES); 103 is 2.9 m away at the
+    # picture's edge, where the lens distorts most (measured: 1.5 % nearer than the reference)
+    ref = {}
+    for line in (photo.parent / "aruco_transforms.tsv").read_text().splitlines()[1:]:
+        v = line.split()
+        ref[int(v[0])] = Transform.from_quat_xyzw([float(x) for x in v[4:8]], [float(x) for x in v[1:4]])
+    d_map = m.marker(103).world_T_marker.distance_to(m.marker(107).world_T_marker)
+    d_ref = ref[103].distance_to(ref[107])
+    assert abs(d_map - d_ref) < 0.02 * d_ref, (d_map, d_ref)
+    # a wider margin drops more; one outside [0, 0.25] is refused before anything is read
+    assert build(tmp_path / "m.yaml", "--border-margin", "0.2") == 0
+    assert len(load_map(tmp_path / "m.yaml").ids) < 6
+    capsys.readouterr()
+    code, err = run_main(capsys, "map", "build", *common, "--border-margin", "0.3", "--map", tmp_path / "x.yaml")
+    assert code == 2 and "--border-margin: must be a finite number in [0, 0.25]" in err
+    assert not (tmp_path / "x.yaml").exists()
+
+
 def test_bad_inputs_exit_non_zero_with_a_clear_message(testdata: Path, tmp_path: Path) -> None:
     tello = REPO / "config" / "cameras" / "tello.yaml"
     out = tmp_path / "m.yaml"
