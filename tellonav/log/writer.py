@@ -9,13 +9,14 @@ flushed after each chunk: a process killed mid-flight leaves a file whose comple
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import threading
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Protocol
 
 from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -56,6 +57,18 @@ def pose_message(transform: Transform) -> Pose:
     )
 
 
+def frame_transform(stamp_ns: int, parent: str, child: str, parent_T_child: Transform) -> FrameTransform:
+    """``foxglove.FrameTransform`` ``parent_T_child`` (the pose of ``child`` in ``parent``)."""
+    pose = pose_message(parent_T_child)
+    return FrameTransform(
+        timestamp=stamp_to_timestamp(stamp_ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=pose.position,
+        rotation=pose.orientation,
+    )
+
+
 def state_to_json(state: TelloState) -> dict[str, Any]:
     return state_to_dict(state)
 
@@ -69,6 +82,32 @@ def command_to_json(record: CommandRecord) -> dict[str, Any]:
         "outcome": str(record.outcome.value),
         "attempt": record.attempt,
     }
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelSchema:
+    """How a channel's messages are encoded: the schema (name, encoding, bytes) and the message encoding."""
+
+    name: str
+    encoding: str  # mcap's SchemaEncoding: "protobuf" (a FileDescriptorSet) or "jsonschema"
+    data: bytes
+    message_encoding: str  # "protobuf" or "json"
+
+
+def proto_channel_schema(message_type: type[ProtoMessage]) -> ChannelSchema:
+    """A protobuf type's schema: its full name and FileDescriptorSet (what Foxglove decodes it with)."""
+    fds = build_file_descriptor_set(message_type).SerializeToString()
+    return ChannelSchema(message_type.DESCRIPTOR.full_name, SchemaEncoding.Protobuf, fds, MessageEncoding.Protobuf)
+
+
+def json_channel_schema(schema_name: str, json_schema: Mapping[str, Any]) -> ChannelSchema:
+    return ChannelSchema(schema_name, SchemaEncoding.JSONSchema, json.dumps(json_schema).encode(), MessageEncoding.JSON)
+
+
+class Mirror(Protocol):
+    """Receives every message the writer writes, as the same encoded bytes (e.g. a live Foxglove server)."""
+
+    def on_message(self, topic: str, stamp_ns: int, schema: ChannelSchema, data: bytes) -> None: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +143,9 @@ class FlightLogWriter(LinkObserver):
         self._lock = threading.Lock()
         self._closed = False
         self._schemas: dict[str, int] = {}
+        self._proto_schemas: dict[type[ProtoMessage], ChannelSchema] = {}
+        self._mirror: Mirror | None = None
+        self._mirror_queue: list[tuple[str, int, ChannelSchema, bytes]] = []
         self._channels: dict[str, _Channel] = {}
         self._chunk_bytes = 0
         self._chunk_first_ns: int | None = None
@@ -164,6 +206,12 @@ class FlightLogWriter(LinkObserver):
         """Messages in completed chunks already flushed to the stream (what survives a SIGKILL)."""
         return self._messages_flushed
 
+    def set_mirror(self, mirror: Mirror | None) -> None:
+        """Hand every message written from now on to ``mirror`` too (after the write, in the writer's
+        caller's thread), so a live view sends the bytes the log holds: encoded once."""
+        with self._lock:
+            self._mirror = mirror
+
     def flush(self) -> None:
         """Close the chunk in progress (if any) and flush the stream. A live recorder calls this about
         once a second so a quiet link does not keep its last messages in memory."""
@@ -197,8 +245,7 @@ class FlightLogWriter(LinkObserver):
 
     def on_state(self, stamp_ns: int, raw: bytes, state: TelloState | None) -> None:
         """``/tello/state_raw`` always (bytes kept 1:1 as latin-1 text); ``/tello/state`` when parsed."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             raw_payload = {"text": bytes(raw).decode("latin-1"), "parsed": state is not None}
             self._write_json_locked(
                 topics.STATE_RAW, stamp_ns, raw_payload, topics.STATE_RAW_SCHEMA_NAME, topics.STATE_RAW_JSON_SCHEMA
@@ -220,8 +267,7 @@ class FlightLogWriter(LinkObserver):
 
     def on_ground_truth(self, truth: GroundTruth) -> None:
         """``/sim/ground_truth`` (PoseInFrame, frame "world", pose = world_T_body) and ``/tf`` world->body."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             self._write_pose_locked(topics.GROUND_TRUTH, truth.stamp_ns, "world", truth.world_T_body)
             self._write_transform_locked(topics.TF, truth.stamp_ns, "world", "body", truth.world_T_body)
 
@@ -231,39 +277,31 @@ class FlightLogWriter(LinkObserver):
         self, topic: str, stamp_ns: int, payload: Mapping[str, Any], schema_name: str, json_schema: Mapping[str, Any]
     ) -> None:
         """One JSON message on ``topic`` (schema ``json_schema``, registered once per ``schema_name``)."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             self._write_json_locked(topic, stamp_ns, payload, schema_name, json_schema)
 
     def write_json_bytes(
         self, topic: str, stamp_ns: int, data: bytes, schema_name: str, json_schema: Mapping[str, Any]
     ) -> None:
         """Like :meth:`write_json`, for a message already encoded as UTF-8 JSON (what was published)."""
-        with self._lock:
-            self._check_open()
-            with self._guard():
-                schema_id = self._schema_id(schema_name, SchemaEncoding.JSONSchema, json.dumps(json_schema).encode())
-                channel_id = self._channel_id(topic, schema_name, MessageEncoding.JSON, schema_id)
-                self._add(channel_id, stamp_ns, bytes(data))
+        with self._writing():
+            self._write_encoded_locked(topic, stamp_ns, json_channel_schema(schema_name, json_schema), bytes(data))
 
     def write_proto(self, topic: str, stamp_ns: int, message: ProtoMessage) -> None:
         """One protobuf message on ``topic``; the schema is the message type's FileDescriptorSet."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             self._write_proto_locked(topic, stamp_ns, message)
 
     def write_pose(self, topic: str, stamp_ns: int, frame_id: str, transform: Transform) -> None:
         """foxglove.PoseInFrame: ``transform`` is ``frame_id_T_<thing>`` (e.g. world_T_body)."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             self._write_pose_locked(topic, stamp_ns, frame_id, transform)
 
     def write_transform(
         self, topic: str, stamp_ns: int, parent_frame_id: str, child_frame_id: str, parent_T_child: Transform
     ) -> None:
         """foxglove.FrameTransform ``parent_T_child`` (e.g. on ``/tf``)."""
-        with self._lock:
-            self._check_open()
+        with self._writing():
             self._write_transform_locked(topic, stamp_ns, parent_frame_id, child_frame_id, parent_T_child)
 
     def write_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -317,6 +355,21 @@ class FlightLogWriter(LinkObserver):
     def _guard(self) -> _OsErrorAsLogError:
         return _OsErrorAsLogError(self._name)
 
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Hold the lock to write messages; then hand what was written to the mirror, outside the lock
+        (a mirror that logs, or whose library logs, must not find the writer locked by its own thread)."""
+        with self._lock:
+            self._check_open()
+            try:
+                yield
+            finally:
+                queued, self._mirror_queue = self._mirror_queue, []
+        mirror = self._mirror
+        if mirror is not None:
+            for topic, stamp_ns, schema, data in queued:
+                mirror.on_message(topic, stamp_ns, schema, data)
+
     def _check_open(self) -> None:
         if self._closed:
             raise LogError(f"{self._name}: the flight log is already closed")
@@ -345,20 +398,22 @@ class FlightLogWriter(LinkObserver):
             data = json.dumps(payload, separators=(",", ":")).encode()
         except (TypeError, ValueError) as e:
             raise LogError(f"{self._name}: {topic}: payload is not JSON-serialisable: {e}") from e
-        with self._guard():
-            schema_id = self._schema_id(schema_name, SchemaEncoding.JSONSchema, json.dumps(json_schema).encode())
-            channel_id = self._channel_id(topic, schema_name, MessageEncoding.JSON, schema_id)
-            self._add(channel_id, stamp_ns, data)
+        self._write_encoded_locked(topic, stamp_ns, json_channel_schema(schema_name, json_schema), data)
 
     def _write_proto_locked(self, topic: str, stamp_ns: int, message: ProtoMessage) -> None:
-        type_name = type(message).DESCRIPTOR.full_name
+        schema = self._proto_schemas.get(type(message))
+        if schema is None:
+            schema = self._proto_schemas[type(message)] = proto_channel_schema(type(message))
+        self._write_encoded_locked(topic, stamp_ns, schema, message.SerializeToString())
+
+    def _write_encoded_locked(self, topic: str, stamp_ns: int, schema: ChannelSchema, data: bytes) -> None:
+        """The one way a message goes in: registered, added, and queued for the mirror."""
         with self._guard():
-            schema_id = self._schemas.get(type_name)
-            if schema_id is None:
-                fds = build_file_descriptor_set(type(message)).SerializeToString()
-                schema_id = self._schema_id(type_name, SchemaEncoding.Protobuf, fds)
-            channel_id = self._channel_id(topic, type_name, MessageEncoding.Protobuf, schema_id)
-            self._add(channel_id, stamp_ns, message.SerializeToString())
+            schema_id = self._schema_id(schema.name, schema.encoding, schema.data)
+            channel_id = self._channel_id(topic, schema.name, schema.message_encoding, schema_id)
+            self._add(channel_id, stamp_ns, data)
+        if self._mirror is not None:
+            self._mirror_queue.append((topic, int(stamp_ns), schema, data))
 
     def _write_pose_locked(self, topic: str, stamp_ns: int, frame_id: str, transform: Transform) -> None:
         message = PoseInFrame(timestamp=stamp_to_timestamp(stamp_ns), frame_id=frame_id, pose=pose_message(transform))
@@ -367,15 +422,7 @@ class FlightLogWriter(LinkObserver):
     def _write_transform_locked(
         self, topic: str, stamp_ns: int, parent: str, child: str, parent_T_child: Transform
     ) -> None:
-        pose = pose_message(parent_T_child)
-        message = FrameTransform(
-            timestamp=stamp_to_timestamp(stamp_ns),
-            parent_frame_id=parent,
-            child_frame_id=child,
-            translation=pose.position,
-            rotation=pose.orientation,
-        )
-        self._write_proto_locked(topic, stamp_ns, message)
+        self._write_proto_locked(topic, stamp_ns, frame_transform(stamp_ns, parent, child, parent_T_child))
 
     def _add(self, channel_id: int, stamp_ns: int, data: bytes) -> None:
         stamp_ns = int(stamp_ns)
