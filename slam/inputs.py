@@ -30,8 +30,8 @@ from tellonav.camera import CameraModel
 from tellonav.errors import InputError
 from tellonav.messages import AccessUnit, TelloState
 
-IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"})
-VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".h264", ".264"})
+IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm"})
+VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mkv", ".mov", ".webm", ".h264", ".264"})
 LOG_SUFFIXES = frozenset({".mcap"})
 CSV_SUFFIXES = frozenset({".csv"})
 CSV_HEADER = ("stamp", "tag_id", "x0", "y0", "x1", "y1", "x2", "y2", "x3", "y3")
@@ -183,14 +183,16 @@ def image_files(folder: Path) -> list[Path]:
     return files
 
 
-def read_image(path: Path) -> np.ndarray:
+def read_image(path: Path, *, gray: bool = False) -> np.ndarray:
+    """The image at ``path``, BGR (or one channel with ``gray``); InputError naming the file when it cannot
+    be read."""
     import cv2
 
     # A damaged file makes OpenCV's decoder log its own lines to stderr; the InputError below says it once.
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
     finally:
         cv2.utils.logging.setLogLevel(level)
     if img is None or img.size == 0:

@@ -28,6 +28,7 @@ SUBCOMMAND_MODULES = (
     "tellonav.demo",
     "tellonav.tools.eval_cli",
     "tellonav.tools.markers_cli",
+    "tellonav.tools.calibrate_cli",
 )
 # The modules that register each command: a command line naming one imports only those (a bad option is
 # then refused before gtsam, OpenCV and PyAV load); anything else (help, an unknown command) imports all.
@@ -45,6 +46,7 @@ COMMAND_MODULES = {
     "demo": ("tellonav.demo",),
     "eval": ("tellonav.tools.eval_cli",),
     "markers": ("tellonav.tools.markers_cli",),
+    "calibrate": ("tellonav.tools.calibrate_cli",),
 }
 
 
