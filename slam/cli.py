@@ -7,25 +7,26 @@ can be added next to it in :func:`register`.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TextIO
+
+from tqdm import tqdm
 
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
 from slam.detect import BORDER_MARGIN, DetectorConfig
 from slam.export import FORMATS, export_map
-from slam.inputs import LOG_SUFFIXES, detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
+from slam.inputs import detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
 from slam.mapfile import load_map, save_map, write_text_atomic
 from tellonav.camera import load_camera
 from tellonav.cliargs import finite_float, in_range, int_range
 from tellonav.course import MARKER_SIZE
 from tellonav.errors import ConfigError, InputError
 from tellonav.markers import check_dictionary, dictionary_size
-
-# Show a progress bar on a terminal, or (as occasional lines) on anything else once the input is this long.
-PROGRESS_MIN_FRAMES = 300
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -76,44 +77,26 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 # --- progress ---------------------------------------------------------------------------------------
 
 
-class ProgressBar:
-    """A one-line bar on a terminal (``\\r``), or a line every 10 % / 500 frames elsewhere."""
+@contextmanager
+def progress_bar(total: int | None, stream: TextIO, *, quiet: bool) -> Iterator[Callable[[int], None] | None]:
+    """tqdm's bar on ``stream`` (stderr) while a build runs; yields ``progress(done)``, ``done`` the frames
+    so far, or None (no bar) when ``quiet`` or ``stream`` is not a terminal, so a pipe or log gets nothing."""
+    if quiet or not stream.isatty():
+        yield None
+        return
+    size = _unsized_terminal(stream)
+    with tqdm(total=total, file=stream, desc="map build", unit=" frames", mininterval=0.1, **size) as bar:
+        yield lambda done: bar.update(done - bar.n)  # build_map counts up; tqdm takes steps
 
-    def __init__(self, total: int | None, stream: TextIO, tty: bool, clock: Callable[[], float]) -> None:
-        self.total = total
-        self.stream = stream
-        self.tty = tty
-        self.clock = clock
-        self.start = clock()
-        self._last_draw = -1.0
-        self._last_line = 0
 
-    def __call__(self, done: int) -> None:
-        now = self.clock()
-        if self.tty:
-            if now - self._last_draw < 0.1 and done != self.total:
-                return
-            self._last_draw = now
-            rate = done / max(now - self.start, 1e-9)
-            if self.total:
-                frac = min(done / self.total, 1.0)
-                filled = int(30 * frac)
-                self.stream.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{self.total} {rate:5.0f} fps")
-            else:
-                self.stream.write(f"\r{done} frames {rate:5.0f} fps")
-            self.stream.flush()
-        else:
-            step = max(self.total // 10, 1) if self.total else 500
-            if done - self._last_line >= step:
-                self._last_line = done
-                of = f"/{self.total}" if self.total else ""
-                self.stream.write(f"map build: {done}{of} frames\n")
-                self.stream.flush()
-
-    def finish(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+def _unsized_terminal(stream: TextIO) -> dict[str, int]:
+    """tqdm's size options: none (tqdm measures the terminal) unless the terminal reports 0 x 0, as a
+    bare pseudo-terminal does; tqdm would then hide its bar (0 rows) and draw an empty line, so 80 x 24."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+    except (OSError, ValueError):  # no file descriptor (io.UnsupportedOperation is both)
+        return {}
+    return {} if size.columns > 0 and size.lines > 0 else {"ncols": 80, "nrows": 24}
 
 
 def _estimated_frames(path: Path) -> int | None:
@@ -211,16 +194,11 @@ def run_build(args: argparse.Namespace) -> int:
         camera,
         config.detector_config(),
     )
-    total = None if args.quiet else _estimated_frames(path)
-    tty = sys.stderr.isatty()
-    show = not args.quiet and (tty or (total or 0) > PROGRESS_MIN_FRAMES or path.suffix.lower() in LOG_SUFFIXES)
-    bar = ProgressBar(total, sys.stderr, tty, time.monotonic) if show else None
+    quiet = args.quiet or not sys.stderr.isatty()
+    total = None if quiet else _estimated_frames(path)
     t0 = time.monotonic()
-    try:
-        result = build_map(frames, camera, config, progress=bar)
-    finally:
-        if bar is not None:
-            bar.finish()
+    with progress_bar(total, sys.stderr, quiet=quiet) as progress:
+        result = build_map(frames, camera, config, progress=progress)
     elapsed = time.monotonic() - t0
     save_map(result.map, args.map)
     if args.trajectory:

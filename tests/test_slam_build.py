@@ -12,7 +12,7 @@ import pytest
 from test_slam_inputs import CAMERA, DICT, LAYOUT, MARKER_SIZE_M, expected_corners, render, view, write_frames
 
 from slam.build import BuildConfig, build_map, format_stamp_s, tum_text
-from slam.cli import ProgressBar
+from slam.cli import _unsized_terminal, progress_bar
 from slam.detect import DetectorConfig
 from slam.inputs import open_input
 from slam.types import PoseEstimate
@@ -175,23 +175,43 @@ def test_tum_lines_are_world_T_cam_with_exact_stamps() -> None:
     assert tum_text([]) == ""
 
 
-def test_progress_bar_on_a_terminal_and_in_a_log() -> None:
-    now = [0.0]
-    out = io.StringIO()
-    bar = ProgressBar(4, out, tty=True, clock=lambda: now[0])
-    for i in range(1, 5):
-        now[0] += 0.5
-        bar(i)
-    bar.finish()
-    text = out.getvalue()
-    assert text.count("\r") == 4 and text.endswith("\n")
-    assert "[##############################] 4/4" in text and "2 fps" in text
-    out = io.StringIO()
-    bar = ProgressBar(1000, out, tty=False, clock=lambda: 0.0)
-    for i in range(1, 1001):
-        bar(i)
-    lines = out.getvalue().splitlines()
-    assert lines[0] == "map build: 100/1000 frames" and len(lines) == 10 and "\r" not in out.getvalue()
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_draws_on_a_terminal_only() -> None:
+    term = _Terminal()
+    with progress_bar(4, term, quiet=False) as progress:
+        assert progress is not None
+        for i in range(1, 5):
+            progress(i)
+    text = term.getvalue()
+    assert "\r" in text and "map build" in text and "4/4" in text and "100%" in text
+    # a pipe or a log file (not a terminal) gets nothing, nor does --quiet on a terminal
+    for stream, quiet in ((io.StringIO(), False), (_Terminal(), True)):
+        with progress_bar(1000, stream, quiet=quiet) as progress:
+            assert progress is None
+        assert stream.getvalue() == ""
+
+
+def test_progress_bar_on_a_terminal_that_reports_no_size() -> None:
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    try:
+        with os.fdopen(os.dup(slave), "w") as term:
+            assert _unsized_terminal(term) == {"ncols": 80, "nrows": 24}  # a bare pty: 0 x 0
+            fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+            assert _unsized_terminal(term) == {}  # a sized one: tqdm measures it itself
+        assert _unsized_terminal(io.StringIO()) == {}
+    finally:
+        os.close(master)
+        os.close(slave)
 
 
 def test_flight_log_build_uses_video_and_state(tmp_path: Path) -> None:

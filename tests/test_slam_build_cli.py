@@ -164,6 +164,44 @@ def test_border_margin_keeps_the_marker_a_single_photo_loses(
     assert not (tmp_path / "x.yaml").exists()
 
 
+def test_progress_bar_on_a_terminal_and_not_in_a_pipe(testdata: Path, tmp_path: Path) -> None:
+    import os
+    import pty
+    import threading
+
+    d = testdata / "tagslam_test16"
+    cmd = [sys.executable, "-m", "tellonav.cli", "map", "build", str(d / "detections.csv"), "--camera",
+           str(d / "camera.yaml"), "--marker-size", "0.16", "--origin", "2", "--map", str(tmp_path / "m.yaml")]
+    master, slave = pty.openpty()
+    seen = bytearray()
+
+    def read() -> None:  # drain the terminal while the build runs, so the child never blocks on it
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO: the child closed its end
+                return
+            if not chunk:
+                return
+            seen.extend(chunk)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        r = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=slave, text=True, timeout=180)
+    finally:
+        os.close(slave)
+    reader.join(timeout=10)
+    os.close(master)
+    assert r.returncode == 0
+    bar = seen.decode(errors="replace")
+    assert "map build" in bar and "297/297" in bar and "frames" in bar, bar
+    assert "markers: 5 mapped" in r.stdout and "297/297" not in r.stdout  # the summary, without the bar
+    # a pipe (and --quiet) gets no bar
+    r = tellonav(*cmd[3:])
+    assert r.returncode == 0 and r.stderr == "" and "markers: 5 mapped" in r.stdout
+
+
 def test_bad_inputs_exit_non_zero_with_a_clear_message(testdata: Path, tmp_path: Path) -> None:
     tello = REPO / "config" / "cameras" / "tello.yaml"
     out = tmp_path / "m.yaml"
