@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
 from slam.detect import BORDER_MARGIN, DetectorConfig
-from slam.export import FORMATS, export_map
+from slam.export import FORMATS, aruco_builtin_name, aruco_dictionary_text, export_map
 from slam.inputs import detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
 from slam.mapfile import load_map, save_map, write_text_atomic
 from tellonav.camera import load_camera
@@ -229,7 +229,16 @@ def run_export(args: argparse.Namespace) -> int:
     if args.out and args.out != "-":
         check_writable(args.out, "--out")
     m = load_map(args.map)
-    text = export_map(m, args.fmt)
+    dictionary_file = None
+    if args.fmt == "aruco" and aruco_builtin_name(m.dictionary) is None:
+        # the ArUco library lacks it: OpenCV's dictionary beside the map (the working directory for
+        # stdout), named absolute because aruco opens the name relative to the working directory
+        folder = Path(args.out).parent if args.out and args.out != "-" else Path.cwd()
+        dictionary_file = (folder / f"{m.dictionary}.dict").resolve()
+        _write_text(dictionary_file, aruco_dictionary_text(m.dictionary))
+        print(f"the ArUco library has no {m.dictionary}: wrote its dictionary file {dictionary_file}, "
+              "named in the map's aruco_bc_dict", file=sys.stderr)
+    text = export_map(m, args.fmt, aruco_dictionary_file=None if dictionary_file is None else str(dictionary_file))
     if args.out and args.out != "-":
         _write_text(Path(args.out), text)
     else:

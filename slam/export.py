@@ -18,7 +18,11 @@ Formats:
 
     The corners are the marker's in the map frame, ArUco order TL, TR, BR, BL. OpenCV dictionary names
     are mapped to the ArUco library's where it has one (DICT_ARUCO_MIP_36h12 -> ARUCO_MIP_36h12,
-    DICT_APRILTAG_36h11 -> TAG36h11 ...); others are written as OpenCV names (DICT_7X7_100).
+    DICT_APRILTAG_36h11 -> TAG36h11 ...). It has no 4x4..7x7 dictionary, so for those (DICT_7X7_100)
+    ``aruco_bc_dict`` names a dictionary file (:func:`aruco_dictionary_text`) instead: aruco's
+    ``MarkerDetector::setDictionary(map.getDictionary())`` opens an unknown name as a file path
+    (``Dictionary::load`` -> ``loadFromFile``, a plain ``std::ifstream``), relative to the PROCESS's
+    working directory, not to the map, so the command line writes that path absolute.
 
 ``tagslam``  TagSLAM's ``poses.yaml`` layout: one static body ``world`` at the identity holding every tag::
 
@@ -70,7 +74,7 @@ from slam.mapfile import format_float
 from slam.types import MapEstimate, MarkerEstimate
 from tellonav.errors import ConfigError
 from tellonav.geometry import Transform, rpy_to_matrix, so3_exp
-from tellonav.markers import check_dictionary, marker_corners
+from tellonav.markers import aruco_dictionary, check_dictionary, dictionary_size, marker_corners
 
 FORMATS = ("aruco", "tagslam", "fiducials", "json")
 JSON_FORMAT = "tellonav-map-json/1"
@@ -131,17 +135,58 @@ def _sigmas(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # --- aruco MarkerMap -------------------------------------------------------------------------------
 
 
-def aruco_dictionary_name(dictionary: str) -> str:
+def aruco_builtin_name(dictionary: str) -> str | None:
+    """The ArUco library's name of OpenCV's ``dictionary``, or None when the library lacks it."""
     check_dictionary(dictionary)
-    return _ARUCO_LIB_NAMES.get(dictionary, dictionary)
+    return _ARUCO_LIB_NAMES.get(dictionary)
 
 
-def export_aruco(map_estimate: MapEstimate) -> str:
+_CELL_PX = 8  # pixels per cell of the marker images the bits are read off (their centre pixel)
+
+
+def aruco_dictionary_text(dictionary: str) -> str:
+    """OpenCV's ``dictionary`` as an ArUco library dictionary file (``Dictionary::loadFromFile``).
+
+    A line ``name NAME``, a line ``nbits N`` (cells inside the black border: 49 for 7x7), then one line
+    per marker, in id order (the file's line order is aruco's id): its inner cells row by row from the
+    top left, white = 1, read off ``cv2.aruco.generateImageMarker``. aruco takes the first character as
+    its highest bit and reads a detected marker's cells into bits the same way (``touulong``: bit 0 is
+    the bottom-right cell), so the codes match in every rotation it tries.
+    """
+    import cv2
+
+    d = aruco_dictionary(dictionary)
+    n = int(d.markerSize)
+    if n * n > 64:  # aruco keeps a code in 64 bits
+        raise ConfigError(f"{dictionary}: {n * n} bits per marker, the ArUco library takes at most 64")
+    centres = np.arange(1, n + 1) * _CELL_PX + _CELL_PX // 2  # the inner cells, past the one-cell border
+    lines = [f"name {dictionary}", f"nbits {n * n}"]
+    for marker_id in range(dictionary_size(dictionary)):
+        img = cv2.aruco.generateImageMarker(d, marker_id, (n + 2) * _CELL_PX, borderBits=1)
+        lines.append("".join("1" if v > 127 else "0" for v in img[np.ix_(centres, centres)].ravel()))
+    return "\n".join(lines) + "\n"
+
+
+def _yaml_string(text: str) -> str:
+    """``text`` as a double-quoted YAML scalar that cv::FileStorage reads back as it was (a path)."""
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def export_aruco(map_estimate: MapEstimate, dictionary_file: str | None = None) -> str:
+    """The MarkerMap; ``dictionary_file``: the path ``aruco_bc_dict`` names when the ArUco library lacks
+    the map's dictionary (written there from :func:`aruco_dictionary_text`; ignored otherwise)."""
     markers = sorted(map_estimate.markers, key=lambda m: m.marker_id)
+    name = aruco_builtin_name(map_estimate.dictionary)
+    if name is None:
+        if not dictionary_file:
+            raise ConfigError(
+                f"the ArUco library has no {map_estimate.dictionary}: the map must name a dictionary file"
+            )
+        name = dictionary_file
     lines = [
         "%YAML:1.0",
         "---",
-        f'aruco_bc_dict: "{aruco_dictionary_name(map_estimate.dictionary)}"',
+        f"aruco_bc_dict: {_yaml_string(name)}",
         f"aruco_bc_nmarkers: {len(markers)}",
         "aruco_bc_mInfoType: 1",
         "aruco_bc_markers:",
@@ -303,7 +348,7 @@ def read_fiducials(text: str, source: str = "map.txt") -> list[FiducialEntry]:
             x, y, z, r, p, yw, var = (float(v) for v in parts[1:8])
             world_R_marker = rpy_to_matrix(math.radians(r), math.radians(p), math.radians(yw))
             links = tuple(int(v) for v in parts[9:])
-            out.append(FiducialEntry(fid, Transform(world_R_marker, [x, y, z]), var, int(parts[8]), links))
+            out.append(FiducialEntry(fid, Transform(world_R_marker, np.array([x, y, z])), var, int(parts[8]), links))
         except ValueError as e:
             raise ConfigError(f"{source}:{lineno}: {e}") from e
     return out
@@ -361,10 +406,11 @@ def export_map(
     fmt: str,
     observations: Mapping[int, int] | None = None,
     neighbours: Mapping[int, set[int]] | None = None,
+    aruco_dictionary_file: str | None = None,
 ) -> str:
-    """The map in format ``fmt`` (one of :data:`FORMATS`)."""
+    """The map in format ``fmt`` (one of :data:`FORMATS`); ``aruco_dictionary_file`` see :func:`export_aruco`."""
     if fmt == "aruco":
-        return export_aruco(map_estimate)
+        return export_aruco(map_estimate, aruco_dictionary_file)
     if fmt == "tagslam":
         return export_tagslam(map_estimate)
     if fmt == "fiducials":

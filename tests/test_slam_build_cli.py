@@ -268,6 +268,38 @@ def test_export_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> No
     assert e.value.code == 2  # argparse: invalid choice
 
 
+def test_aruco_export_writes_the_dictionary_aruco_lacks(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from slam.export import aruco_dictionary_text
+    from slam.mapfile import save_map
+    from slam.types import MapEstimate, MarkerEstimate
+
+    marker = MarkerEstimate(1, 0.0957, Transform.identity(), np.zeros((6, 6)))
+    save_map(MapEstimate(1, "DICT_7X7_100", (marker,)), tmp_path / "m7.yaml")
+    out = tmp_path / "maps" / "room.yml"
+    out.parent.mkdir()
+    assert main(["map", "export", str(tmp_path / "m7.yaml"), "--format", "aruco", "--out", str(out)]) == 0
+    dict_file = out.parent / "DICT_7X7_100.dict"
+    # beside the map, named by its absolute path: aruco opens it relative to the working directory
+    assert dict_file.read_text() == aruco_dictionary_text("DICT_7X7_100")
+    name, markers = read_aruco(out.read_text())
+    assert name == str(dict_file.resolve()) and Path(name).is_absolute() and [m.marker_id for m in markers] == [1]
+    assert f"wrote its dictionary file {dict_file.resolve()}" in capsys.readouterr().err
+    # to stdout: the dictionary goes to the working directory, the map (alone) to stdout
+    monkeypatch.chdir(out.parent)
+    dict_file.unlink()
+    assert main(["map", "export", str(tmp_path / "m7.yaml"), "--format", "aruco"]) == 0
+    assert read_aruco(capsys.readouterr().out)[0] == str(dict_file.resolve()) and dict_file.is_file()
+    # AprilTag 36h11 is aruco's own TAG36h11: no file
+    save_map(MapEstimate(1, "DICT_APRILTAG_36h11", (marker,)), tmp_path / "tag.yaml")
+    tag_out = tmp_path / "tag_only" / "tag.yml"
+    tag_out.parent.mkdir()
+    assert main(["map", "export", str(tmp_path / "tag.yaml"), "--format", "aruco", "--out", str(tag_out)]) == 0
+    assert read_aruco(tag_out.read_text())[0] == "TAG36h11"
+    assert sorted(p.name for p in tag_out.parent.iterdir()) == ["tag.yml"] and capsys.readouterr().err == ""
+
+
 def test_export_to_stdout(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     from slam.mapfile import save_map
     from slam.types import MapEstimate, MarkerEstimate

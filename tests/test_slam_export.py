@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from slam.export import (
+    aruco_builtin_name,
+    aruco_dictionary_text,
     export_aruco,
     export_fiducials,
     export_json,
@@ -23,6 +25,7 @@ from slam.export import (
 from slam.types import MapEstimate, MarkerEstimate
 from tellonav.errors import ConfigError
 from tellonav.geometry import Transform, rot_x, rot_z
+from tellonav.markers import aruco_dictionary
 
 
 def sample_map(seed: int = 3) -> MapEstimate:
@@ -62,8 +65,12 @@ def test_aruco_layout_and_exact_corners() -> None:
 
 def test_aruco_round_trip_corners_back_to_poses() -> None:
     m = sample_map()
-    dictionary, back = read_aruco(export_aruco(m))
-    assert dictionary == "DICT_7X7_100"  # the ArUco library has no 7x7 dictionary: OpenCV's name is kept
+    # the ArUco library has no 7x7 dictionary: the map names the file written for it, as it was given
+    path = '/maps/a "b"/DICT_7X7_100.dict'
+    dictionary, back = read_aruco(export_aruco(m, path))
+    assert dictionary == path
+    with pytest.raises(ConfigError, match="the ArUco library has no DICT_7X7_100: the map must name a dictionary"):
+        export_aruco(m)
     assert [b.marker_id for b in back] == [1, 4, 7, 12]
     for b in back:
         a = m.marker(b.marker_id)
@@ -72,13 +79,55 @@ def test_aruco_round_trip_corners_back_to_poses() -> None:
         assert b.size_m == pytest.approx(a.size_m, rel=1e-12)
 
 
+def _marker_from_bits(bits: str, n: int, cell_px: int = 20) -> np.ndarray:
+    """A printable marker image from a dictionary file's line: the cells, the black border, a white
+    quiet zone of one cell, each cell ``cell_px`` pixels."""
+    cells = np.zeros((n + 2, n + 2), np.uint8)
+    cells[1:-1, 1:-1] = np.array([255 if b == "1" else 0 for b in bits], np.uint8).reshape(n, n)
+    img = np.kron(cells, np.ones((cell_px, cell_px), np.uint8))
+    return np.pad(img, cell_px, constant_values=255)
+
+
+def test_aruco_dictionary_file_holds_opencvs_markers() -> None:
+    import cv2
+
+    text = aruco_dictionary_text("DICT_7X7_100")
+    lines = text.splitlines()
+    assert lines[:2] == ["name DICT_7X7_100", "nbits 49"] and text.endswith("\n")
+    codes = lines[2:]
+    assert len(codes) == 100 and all(len(c) == 49 and set(c) <= {"0", "1"} for c in codes)
+    assert len(set(codes)) == 100
+    # a line is marker <line index>: rebuilt from its bits, OpenCV's own detector reads that id, also
+    # turned (aruco tries the four rotations of one code, as OpenCV does)
+    detector = cv2.aruco.ArucoDetector(aruco_dictionary("DICT_7X7_100"), cv2.aruco.DetectorParameters())
+    for marker_id in (0, 1, 42, 99):
+        img = _marker_from_bits(codes[marker_id], 7)
+        for turns in (0, 1):
+            _, ids, _ = detector.detectMarkers(np.rot90(img, turns).copy())
+            assert ids is not None and ids.ravel().tolist() == [marker_id], (marker_id, turns)
+    # another size: DICT_4X4_50 has 16 cells a marker
+    four = aruco_dictionary_text("DICT_4X4_50").splitlines()
+    assert four[1] == "nbits 16" and len(four) == 52
+    four_detector = cv2.aruco.ArucoDetector(aruco_dictionary("DICT_4X4_50"))
+    _, ids, _ = four_detector.detectMarkers(_marker_from_bits(four[2 + 7], 4))
+    assert ids is not None and ids.ravel().tolist() == [7]
+
+
+def test_aruco_builtin_dictionaries_need_no_file() -> None:
+    assert aruco_builtin_name("DICT_APRILTAG_36h11") == "TAG36h11"
+    assert aruco_builtin_name("DICT_ARUCO_MIP_36h12") == "ARUCO_MIP_36h12"
+    assert aruco_builtin_name("DICT_7X7_100") is None and aruco_builtin_name("DICT_4X4_50") is None
+    m = MapEstimate(1, "DICT_APRILTAG_36h11", (MarkerEstimate(1, 0.16, Transform.identity(), np.zeros((6, 6))),))
+    assert read_aruco(export_aruco(m, "ignored.dict"))[0] == "TAG36h11"
+
+
 def test_pose_from_corners_rejects_degenerate() -> None:
     with pytest.raises(ConfigError, match="degenerate"):
         marker_pose_from_corners(np.zeros((4, 3)))
 
 
 def test_read_aruco_rejects_pixel_maps_and_junk() -> None:
-    text = export_aruco(sample_map()).replace("aruco_bc_mInfoType: 1", "aruco_bc_mInfoType: 0")
+    text = export_aruco(sample_map(), "d.dict").replace("aruco_bc_mInfoType: 1", "aruco_bc_mInfoType: 0")
     with pytest.raises(ConfigError, match="not in metres"):
         read_aruco(text)
     with pytest.raises(ConfigError):
@@ -184,6 +233,6 @@ def test_json_schema_and_exact_round_trip() -> None:
 def test_export_map_dispatch() -> None:
     m = sample_map()
     assert export_map(m, "json") == export_json(m)
-    assert export_map(m, "aruco").startswith("%YAML:1.0\n")
+    assert export_map(m, "aruco", aruco_dictionary_file="d.dict").startswith("%YAML:1.0\n")
     with pytest.raises(ConfigError, match="unknown export format 'csv'"):
         export_map(m, "csv")
