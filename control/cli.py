@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import signal
 import sys
 import types
-from pathlib import Path
 
-from tellonav.bus import DEFAULT_ENDPOINT, BusConfig, topic
-from tellonav.cliargs import endpoint, finite_float, ipv4, port
+from tellonav.bus import DEFAULT_ENDPOINT, topic
+from tellonav.cliargs import (
+    CONFIG_DIR,
+    add_camera_argument,
+    add_endpoint_arguments,
+    add_log_arguments,
+    bus_config_from_args,
+    finite_float,
+    ipv4,
+    log_path_from_args,
+    port,
+)
 from tellonav.errors import ConfigError
-
-REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,34 +42,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--name", default="tello1", help="drone name in the zenoh keys (default tello1)")
     p.add_argument("--course", metavar="FILE", help="course file: its marker types and end marker (never positions)")
-    p.add_argument(
-        "--targets",
-        default=str(REPO_CONFIG / "targets" / "thesis.yaml"),
-        metavar="FILE",
-        help="target table (default config/targets/thesis.yaml)",
-    )
-    p.add_argument(
-        "--config",
-        default=str(REPO_CONFIG / "control" / "thesis.yaml"),
-        metavar="FILE",
-        help="gains, tolerances and failsafes (default config/control/thesis.yaml)",
-    )
-    p.add_argument(
-        "--camera",
-        default=str(REPO_CONFIG / "cameras" / "tello.yaml"),
-        metavar="CAMERA.yaml",
-        help="the camera's intrinsics, for what is in view by the map",
-    )
-    p.add_argument(
-        "--connect",
-        action="append",
-        type=endpoint,
-        default=None,
-        metavar="ENDPOINT",
-        help=f"zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}, the SLAM service or a router)",
-    )
-    p.add_argument(
-        "--listen", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on"
+    for option, path, what in (
+        ("--targets", "targets", "target table"),
+        ("--config", "control", "gains, tolerances and failsafes"),
+    ):
+        p.add_argument(option, default=str(CONFIG_DIR / path / "thesis.yaml"), metavar="FILE",
+                       help=f"{what} (default config/{path}/thesis.yaml)")
+    add_camera_argument(p, "the camera's intrinsics, for what is in view by the map")
+    add_endpoint_arguments(
+        p,
+        listen="zenoh endpoint to listen on",
+        connect=f"zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}, the SLAM service or a router)",
     )
     p.add_argument(
         "--video-latency-s",
@@ -77,8 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--teleop", action="store_true", help="a terminal interface: fly by hand, O for autonomy")
     p.add_argument("--wait-s", type=finite_float(0, 3600, "s", lo_open=True), default=30.0,
                    help="how long to wait for the SLAM service, (0, 3600] s")
-    p.add_argument("--log", metavar="OUT.mcap", help="flight log (default logs/<time>-control.mcap)")
-    p.add_argument("--no-log", action="store_true", help="write no flight log")
+    add_log_arguments(p, "control")
     p.add_argument(
         "--check-course",
         action="store_true",
@@ -129,17 +117,13 @@ def run(args: argparse.Namespace) -> int:
         check = check_course(course, table, camera, config.view)
         print("\n".join(check.lines()))
         return 0 if check.ok else 1
-    log_path = None
-    if not args.no_log:
-        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        log_path = Path(args.log) if args.log else Path("logs") / f"{stamp}-control.mcap"
-    connect = tuple(args.connect) if args.connect is not None else (DEFAULT_ENDPOINT,)
+    log_path = log_path_from_args(args, "control")
     node_config = NodeConfig(
         name=args.name,
         drone_ip=args.drone,
         drone_port=args.cmd_port,
         local_ip=args.local_ip,
-        bus=BusConfig(listen=tuple(args.listen), connect=connect),
+        bus=bus_config_from_args(args, connect=(DEFAULT_ENDPOINT,)),
         log_path=log_path,
         wait_for_slam_s=args.wait_s,
     )

@@ -17,16 +17,14 @@ from typing import TextIO
 
 from tqdm import tqdm
 
-from slam.build import METHODS, MOUNTS, BuildConfig, BuildResult, build_map, tum_text
-from slam.detect import BORDER_MARGIN, DetectorConfig
+from slam.build import METHODS, BuildConfig, BuildResult, build_map, tum_text
+from slam.cliargs import add_estimator_arguments, add_marker_arguments, check_marker_ids
 from slam.export import FORMATS, aruco_builtin_name, aruco_dictionary_text, export_map
-from slam.inputs import detect_ahead, image_files, input_kind, open_input, parse_marker_sizes
+from slam.inputs import detect_ahead, image_files, input_kind, open_input
 from slam.mapfile import load_map, save_map, write_text_atomic
 from tellonav.camera import load_camera
-from tellonav.cliargs import finite_float, in_range, int_range
-from tellonav.course import MARKER_SIZE
+from tellonav.cliargs import add_camera_argument, finite_float
 from tellonav.errors import ConfigError, InputError
-from tellonav.markers import check_dictionary, dictionary_size
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,21 +43,11 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
         "or one image, or a CSV of corner detections 'stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3' (stamps in s).",
     )
     b.add_argument("input", metavar="INPUT")
-    b.add_argument("--camera", required=True, metavar="CAMERA.yaml", help="ROS camera_info or OpenCV YAML")
-    b.add_argument("--dictionary", default="DICT_7X7_100", help="ArUco dictionary (default DICT_7X7_100)")
-    b.add_argument("--marker-size", type=in_range(MARKER_SIZE), default=0.0957, metavar="M",
-                   help=f"marker side, {MARKER_SIZE} (default 0.0957)")
-    b.add_argument("--marker-sizes", type=marker_sizes_arg, default={}, metavar="ID=M,...",
-                   help="per-id sizes, e.g. 3=0.15,7=0.2")
-    add_border_margin(b)
+    add_camera_argument(b, "ROS camera_info or OpenCV YAML", required=True)
+    add_marker_arguments(b)
     b.add_argument("--fps", type=finite_float(0.01, 1000, "frames/s"), default=30.0,
                    help="stamps of images/videos: index / fps, [0.01, 1000] frames/s (default 30)")
-    b.add_argument("--origin", type=int_range(0), default=1, metavar="ID",
-                   help="marker whose frame is the world (default 1)")
-    b.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
-    b.add_argument("--method", choices=METHODS, default="batch", help="default batch: LM over the full graph")
-    b.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
-    b.add_argument("--no-velocity", action="store_true", help="do not use the logged state's velocity")
+    add_estimator_arguments(b, METHODS, "batch", "the logged")
     b.add_argument("--map", required=True, metavar="OUT.yaml", help="where to write the map")
     b.add_argument("--trajectory", metavar="OUT.tum", help="where to write world_T_cam per frame (TUM)")
     b.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -127,38 +115,6 @@ def _estimated_frames(path: Path) -> int | None:
 
 
 # --- commands -----------------------------------------------------------------------------------------
-
-
-def add_border_margin(parser: argparse.ArgumentParser) -> None:
-    """``--border-margin FRACTION``, the detector's border rule (also ``tellonav slam``'s)."""
-    default = DetectorConfig.border_fraction
-    parser.add_argument(
-        "--border-margin", type=in_range(BORDER_MARGIN), default=default, metavar="FRACTION",
-        help=f"drop a marker with a corner within this fraction of the image's width/height from its edge, "
-        f"{BORDER_MARGIN} (default {default:g}, the thesis's rule; 0 keeps them all, e.g. for a single photo)",
-    )
-
-
-def marker_sizes_arg(text: str) -> dict[int, float]:
-    """``--marker-sizes ID=M,...`` checked while parsing (also ``tellonav slam``'s)."""
-    try:
-        return parse_marker_sizes(text)
-    except InputError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix("marker sizes: ")) from None
-
-
-def check_marker_ids(dictionary: str, origin: int, sizes: dict[int, float]) -> None:
-    """``--dictionary`` known, ``--origin`` and the ids of ``--marker-sizes`` in it (ConfigError naming the option)."""
-    try:
-        check_dictionary(dictionary)
-    except ConfigError as e:
-        raise ConfigError(f"--dictionary: {e}") from None
-    n = dictionary_size(dictionary)
-    if not 0 <= origin < n:
-        raise ConfigError(f"--origin: marker {origin} is not in {dictionary} (0..{n - 1})")
-    outside = sorted(i for i in sizes if not 0 <= i < n)
-    if outside:
-        raise ConfigError(f"--marker-sizes: marker {outside[0]} is not in {dictionary} (0..{n - 1})")
 
 
 def check_writable(path: str, option: str) -> None:

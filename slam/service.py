@@ -26,7 +26,7 @@ from slam import wire
 from slam.inputs import InputFrame, open_input
 from slam.pipeline import SlamPipeline, StepResult
 from slam.types import MapEstimate
-from tellonav.bus import BusConfig, open_session, topic
+from tellonav.bus import topic
 from tellonav.messages import TelloState, is_on_ground
 
 log = logging.getLogger("tellonav.slam")
@@ -342,7 +342,3 @@ def replay_source(path: Path, realtime: bool, stop: threading.Event) -> Iterator
             if delay > 0:
                 time.sleep(delay / 1e9)
         yield item
-
-
-def open_bus(listen: list[str], connect: list[str]) -> Any:
-    return open_session(BusConfig(listen=tuple(listen), connect=tuple(connect)))

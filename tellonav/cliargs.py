@@ -15,10 +15,13 @@ the config files' fields and the dataclasses check with the same words.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import ipaddress
 import re
+from pathlib import Path
 from typing import NoReturn
 
+from tellonav.bus import BusConfig
 from tellonav.config import Range
 
 SEED_MAX = 2**32 - 1
@@ -123,3 +126,91 @@ def endpoint(text: str) -> str:
 def one_line(message: str) -> str:
     """``message`` with its line breaks and runs of spaces folded, for a one-line error."""
     return " ".join(message.split())
+
+
+# --- options several commands take, spelled and defaulted alike ------------------------------------
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+DEFAULT_CAMERA = CONFIG_DIR / "cameras" / "tello.yaml"
+DEFAULT_SEED = 1
+MAX_DURATION_S = 1e9  # 31 years: any real run; threading.Timer takes up to 9.2e9 s
+LOG_DIR = Path("logs")
+
+
+def add_camera_argument(p: argparse.ArgumentParser, help: str = "camera YAML", *, required: bool = False) -> None:
+    """``--camera CAMERA.yaml``: the camera's intrinsics and mount (default the Tello's, config/cameras/tello.yaml)."""
+    default = None if required else str(DEFAULT_CAMERA)
+    text = help if required else f"{help} (default config/cameras/tello.yaml)"
+    p.add_argument("--camera", required=required, default=default, metavar="CAMERA.yaml", help=text)
+
+
+def add_seed_argument(p: argparse.ArgumentParser, whose: str = "the simulator's") -> None:
+    """``--seed N``: the seed of the simulator's wobble, noise and faults, default :data:`DEFAULT_SEED`."""
+    p.add_argument("--seed", type=SEED, default=DEFAULT_SEED, metavar="N",
+                   help=f"{whose} seed of wobble, noise and faults, a whole number >= 0 (default {DEFAULT_SEED})")
+
+
+def add_duration_argument(p: argparse.ArgumentParser, until: str) -> None:
+    """``--duration S``: stop after S seconds; 0 (the default) runs ``until`` what ends it otherwise."""
+    p.add_argument("--duration", type=finite_float(0, MAX_DURATION_S, "s"), default=0.0, metavar="S",
+                   help=f"stop after S seconds, [0, {MAX_DURATION_S:g}] s (0, the default: {until})")
+
+
+def add_endpoint_arguments(
+    p: argparse.ArgumentParser, *, listen: str, connect: str, port_alias: str | None = None
+) -> None:
+    """``--listen ENDPOINT`` and ``--connect ENDPOINT`` (each as often as wanted), described by ``listen``
+    and ``connect``; :func:`bus_config_from_args` reads them with the command's defaults. ``port_alias``
+    (an older spelling, hidden): ``ALIAS PORT`` is ``--listen tcp/127.0.0.1:PORT``."""
+    for option, text in (("--listen", listen), ("--connect", connect)):
+        p.add_argument(option, action="append", type=endpoint, default=None, metavar="ENDPOINT", help=text)
+    if port_alias is not None:
+        p.add_argument(port_alias, action=_ListenOnLoopback, type=port(allow_zero=False), dest="listen",
+                       help=argparse.SUPPRESS)
+
+
+class _ListenOnLoopback(argparse.Action):
+    """Appends ``tcp/127.0.0.1:PORT`` to ``--listen``'s endpoints."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest) or []), f"tcp/127.0.0.1:{values}"])
+
+
+def bus_config_from_args(
+    args: argparse.Namespace, *, listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()
+) -> BusConfig:
+    """The zenoh endpoints :func:`add_endpoint_arguments`' options name; ``listen`` and ``connect`` are
+    the command's own defaults, each for its option when that is not given."""
+    return BusConfig(
+        listen=listen if args.listen is None else tuple(args.listen),
+        connect=connect if args.connect is None else tuple(args.connect),
+    )
+
+
+def utc_stamp(now_utc: dt.datetime | None = None) -> str:
+    """The UTC date and time that names a default log, like ``20261213T114522Z``."""
+    return (now_utc or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
+
+
+def default_log_path(command: str, now_utc: dt.datetime | None = None) -> Path:
+    """``logs/<UTC date-time>-<command>.mcap``, the flight log a command writes unless told where."""
+    return LOG_DIR / f"{utc_stamp(now_utc)}-{command}.mcap"
+
+
+def default_log_dir(command: str, name: str) -> Path:
+    """``logs/<command>-<UTC date-time>-<drone name>`` of the repository: where a whole flight's logs go."""
+    return CONFIG_DIR.parent / LOG_DIR / f"{command}-{utc_stamp()}-{name}"
+
+
+def add_log_arguments(p: argparse.ArgumentParser, command: str) -> None:
+    """``--log OUT.mcap`` (default :func:`default_log_path`) and ``--no-log``."""
+    p.add_argument("--log", metavar="OUT.mcap", help=f"flight log to write (default logs/<UTC time>-{command}.mcap)")
+    p.add_argument("--no-log", action="store_true", help="write no flight log")
+
+
+def log_path_from_args(args: argparse.Namespace, command: str) -> Path | None:
+    """Where :func:`add_log_arguments`' options say the flight log goes; None with ``--no-log``."""
+    if args.no_log:
+        return None
+    return Path(args.log) if args.log else default_log_path(command)

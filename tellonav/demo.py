@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tellonav.cliargs import default_log_dir
 from tellonav.course import Course, load_course
 from tellonav.procs import REPO
 
@@ -41,9 +42,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     if not args.log_dir:
-        import time
-
-        args.log_dir = str(REPO / "logs" / time.strftime(f"demo-%Y%m%dT%H%M%S-{args.name}"))
+        args.log_dir = str(default_log_dir("demo", args.name))
     rc = fly.run(args)
     slam_log = Path(args.log_dir) / "slam.mcap"
     if slam_log.exists():

@@ -25,9 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from tellonav.bus import DEFAULT_ENDPOINT, topic
-from tellonav.cliargs import SEED, endpoint, finite_float, in_range, ipv4, port
+from tellonav.cliargs import (
+    add_camera_argument,
+    add_endpoint_arguments,
+    add_seed_argument,
+    bus_config_from_args,
+    default_log_dir,
+    finite_float,
+    in_range,
+    ipv4,
+)
 from tellonav.errors import ConfigError, TellonavError
-from tellonav.procs import REPO, Child
+from tellonav.procs import Child
 from tellonav.sim import limits
 
 
@@ -49,13 +58,16 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", type=ipv4(loopback=True), default="127.0.0.1",
                    help="the simulator's loopback address (127.0.0.2... for more)")
     p.add_argument("--name", default="tello1", help="drone name in the zenoh keys")
-    p.add_argument("--connect", type=endpoint, metavar="ENDPOINT", help="a zenoh router every process connects to")
-    p.add_argument("--zenoh-port", type=port(allow_zero=False), default=7447,
-                   help="without --connect: where the SLAM service listens")
-    p.add_argument("--camera", default=str(REPO / "config/cameras/tello.yaml"), metavar="CAMERA.yaml")
+    add_endpoint_arguments(
+        p,
+        listen=f"without --connect: where the SLAM service listens (default {DEFAULT_ENDPOINT})",
+        connect="a zenoh router every process connects to",
+        port_alias="--zenoh-port",
+    )
+    add_camera_argument(p)
     p.add_argument("--video-latency-s", type=in_range(limits.VIDEO_LATENCY), default=0.0,
                    help=f"the simulator's video latency, {limits.VIDEO_LATENCY} (thesis: 1.5)")
-    p.add_argument("--seed", type=SEED, default=1, help="the simulator's seed (a whole number >= 0)")
+    add_seed_argument(p)
     p.add_argument("--battery", type=in_range(limits.BATTERY), default=87.0,
                    help="the simulator's battery at start, percent")
     p.add_argument("--flight-minutes", type=in_range(limits.FLIGHT_MINUTES), default=10.0,
@@ -146,11 +158,12 @@ def _check_files(args: argparse.Namespace) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     floor = _check_files(args) and not args.no_floor
-    stamp = time.strftime("%Y%m%dT%H%M%S")
-    log_dir = Path(args.log_dir) if args.log_dir else REPO / "logs" / f"fly-{stamp}-{args.name}"
+    log_dir = Path(args.log_dir) if args.log_dir else default_log_dir("fly", args.name)
     log_dir.mkdir(parents=True, exist_ok=True)
     drone = args.drone or args.address
-    endpoint = args.connect or f"tcp/127.0.0.1:{args.zenoh_port}"
+    # the SLAM service listens (or connects to a router) and the controller connects to it (or the router)
+    bus = bus_config_from_args(args, listen=() if args.connect else (DEFAULT_ENDPOINT,))
+    endpoints = [*_each("--listen", bus.listen), *_each("--connect", bus.connect)]
     stop_reason: list[str] = []
 
     def _on_signal(signum: int, frame: types.FrameType | None) -> None:
@@ -165,14 +178,11 @@ def run(args: argparse.Namespace) -> int:
     sim_args += ["--battery", str(args.battery), "--flight-minutes", str(args.flight_minutes)]
     sim_args += ["--truth-csv", str(truth_csv)]
     slam_args = ["slam", "--drone", drone, "--name", args.name, "--camera", args.camera]
-    slam_args += [
-        "--log",
-        str(log_dir / "slam.mcap"),
-        *(["--connect", endpoint] if args.connect else ["--listen", endpoint]),
-    ]
+    slam_args += ["--log", str(log_dir / "slam.mcap"), *endpoints]
     slam_args += ["--floor"] if floor else []
     control_args = ["control", "--drone", drone, "--name", args.name, "--course", args.course]
-    control_args += ["--camera", args.camera, "--connect", endpoint, "--log", str(log_dir / "control.mcap")]
+    control_args += ["--camera", args.camera, *_each("--connect", bus.connect or bus.listen)]
+    control_args += ["--log", str(log_dir / "control.mcap")]
     control_args += ["--no-prediction"] if args.no_prediction else []
     try:
         if args.drone is None:
@@ -190,6 +200,11 @@ def run(args: argparse.Namespace) -> int:
             child.stop()
     _report(args, log_dir, truth_csv, rc)
     return rc
+
+
+def _each(option: str, values: tuple[str, ...]) -> list[str]:
+    """``option`` before each of ``values``: ``--connect A --connect B``."""
+    return [word for value in values for word in (option, value)]
 
 
 def _wait_control(control: Child, slam: Child, timeout_s: float, stop_reason: list[str]) -> int:

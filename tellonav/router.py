@@ -12,8 +12,8 @@ import signal
 import threading
 import types
 
-from tellonav.bus import DEFAULT_ENDPOINT, BusConfig, open_session
-from tellonav.cliargs import endpoint
+from tellonav.bus import DEFAULT_ENDPOINT, open_session
+from tellonav.cliargs import add_endpoint_arguments, bus_config_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,22 +23,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Route zenoh traffic between processes that --connect to it (several drones, several "
         "machines). Runs until Ctrl-C.",
     )
-    p.add_argument(
-        "--listen",
-        action="append",
-        type=endpoint,
-        default=None,
-        metavar="ENDPOINT",
-        help=f"where to listen (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 to join other machines)",
-    )
-    p.add_argument(
-        "--connect", action="append", type=endpoint, default=[], metavar="ENDPOINT", help="another router to join"
+    add_endpoint_arguments(
+        p,
+        listen=f"where to listen (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 to join other machines)",
+        connect="another router to join",
     )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    listen = tuple(args.listen) if args.listen else (DEFAULT_ENDPOINT,)
+    bus = bus_config_from_args(args, listen=(DEFAULT_ENDPOINT,))
     stop = threading.Event()
 
     def _on_signal(signum: int, frame: types.FrameType | None) -> None:
@@ -46,8 +40,8 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    with open_session(BusConfig(listen=listen, connect=tuple(args.connect)), mode="router"):
-        print(f"tellonav router: routing on {', '.join(listen)}", flush=True)
+    with open_session(bus, mode="router"):
+        print(f"tellonav router: routing on {', '.join(bus.listen)}", flush=True)
         stop.wait()
     print("tellonav router: stopped", flush=True)
     return 0

@@ -353,12 +353,12 @@ ALSO_READERS = {
         "sim record --course {course} --path {path} --out {out}/c.mcap --camera",
         "map build {image} --map {out}/m.yaml --camera",
         "slam --replay {course} --no-log --listen tcp/127.0.0.1:{port} --camera",
-        "fly --course {course} --address 127.0.0.152 --zenoh-port {port} --camera",
+        "fly --course {course} --address 127.0.0.152 --listen tcp/127.0.0.1:{port} --camera",
     ],
     "course": [
         "sim --course",
         "sim record --path {path} --out {out}/s.mcap --course",
-        "fly --address 127.0.0.152 --zenoh-port {port} --course",
+        "fly --address 127.0.0.152 --listen tcp/127.0.0.1:{port} --course",
         "demo --address 127.0.0.153 --zenoh-port {port} --course",
     ],
     "map": ["slam --replay {course} --no-log --listen tcp/127.0.0.1:{port} --map"],
@@ -371,7 +371,7 @@ MACROS = {
     "@slam": "slam --replay {course} --no-log --listen tcp/127.0.0.1:{port}",
     "@build": "map build {image} --camera {camera} --map {out}/m.yaml",
     "@record": "sim record --course {course} --path {path} --out {out}/r.mcap",
-    "@fly": "fly --course {course} --address 127.0.0.157 --zenoh-port {port}",
+    "@fly": "fly --course {course} --address 127.0.0.157 --listen tcp/127.0.0.1:{port}",
     "@sim": "sim --course {course}",
 }
 OPTION_ROWS = """
@@ -418,8 +418,8 @@ status-timeout-nan | --timeout: must be a finite number in (0, 60] s, got nan | 
 status-timeout-inf | --timeout: must be a finite number in (0, 60] s, got inf | status --drone 127.0.0.154 --timeout inf
 status-state-port | --state-port: must be a whole number in 0..65535, got 65536 | status --drone 127.0.0.154 --state-port 65536
 status-local-ip | --local-ip: 'here' is not an IPv4 address (like 127.0.0.1 or 192.168.10.1) or auto | status --drone 127.0.0.154 --local-ip here
-record-duration-inf | --duration: must be a finite number in (0, 1e+06] s, got inf | record --drone 127.0.0.154 --duration inf
-record-duration-nan | --duration: must be a finite number in (0, 1e+06] s, got nan | record --drone 127.0.0.154 --duration nan
+record-duration-inf | --duration: must be a finite number in [0, 1e+09] s, got inf | record --drone 127.0.0.154 --duration inf
+record-duration-nan | --duration: must be a finite number in [0, 1e+09] s, got nan | record --drone 127.0.0.154 --duration nan
 record-drone | --drone: '300.1.1.1' is not an IPv4 address | record --drone 300.1.1.1
 
 slam-marker-size-inf | --marker-size: must be a finite number in [0.01, 2] m, got inf | @slam --marker-size inf
@@ -436,8 +436,8 @@ slam-name | --name: drone name 'a/b' | @slam --name a/b
 slam-listen | --listen: 'nowhere' is not a zenoh endpoint | @slam --listen nowhere
 slam-connect-port | --connect: port 99999 of 'tcp/127.0.0.1:99999' must be a whole number in 0..65535 | @slam --connect tcp/127.0.0.1:99999
 slam-drone | --drone: '999.0.0.1' is not an IPv4 address | slam --drone 999.0.0.1
-slam-no-source | give exactly one source: --drone ADDR or --replay LOG | slam --no-log
-slam-two-sources | give exactly one source: --drone ADDR or --replay LOG | slam --replay {course} --drone 127.0.0.155 --no-log
+slam-no-source | one of the arguments --drone --replay is required | slam --no-log
+slam-two-sources | --drone: not allowed with argument --replay | slam --replay {course} --drone 127.0.0.155 --no-log
 slam-replay-missing | --replay: {out}/none.mcap: no such file | slam --replay {out}/none.mcap --no-log
 slam-replay-dir | --replay: {dir}: a directory | slam --replay {dir} --no-log
 slam-replay-garbage | {out}/garbage.mcap: not an MCAP flight log (no MCAP magic at its start) | slam --replay {out}/garbage.mcap --no-log --listen tcp/127.0.0.1:{port2}
@@ -493,8 +493,9 @@ fly-address-real | --address: must be a loopback address in 127.0.0.0/8, got 192
 fly-address-300 | --address: '127.0.0.300' is not an IPv4 address | fly --course {course} --zenoh-port {port} --address 127.0.0.300
 fly-drone | --drone: 'my-tello' is not an IPv4 address | fly --course {course} --zenoh-port {port} --drone my-tello
 fly-connect | --connect: 'router' is not a zenoh endpoint | fly --course {course} --address 127.0.0.157 --connect router
+fly-listen | --listen: 'nowhere' is not a zenoh endpoint | fly --course {course} --address 127.0.0.157 --listen nowhere
 fly-name | --name: drone name 'a/b' | @fly --name a/b
-fly-course-no-floor | {course_size_1e300}:4: marker_size_m: must be a finite number in [0.01, 2] m | fly --course {course_size_1e300} --no-floor --address 127.0.0.157 --zenoh-port {port}
+fly-course-no-floor | {course_size_1e300}:4: marker_size_m: must be a finite number in [0.01, 2] m | fly --course {course_size_1e300} --no-floor --address 127.0.0.157 --listen tcp/127.0.0.1:{port}
 demo-fps | --fps: must be a finite number in [1, 120] frames/s, got 1e-300 | demo --fps 1e-300
 demo-seed | --seed: must be a whole number in 0..4294967295, got -3 | demo --seed -3
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from tellonav.cliargs import default_log_path
 from tellonav.log import FlightLogWriter, open_log
-from tellonav.log.cli import default_log_path
 from tellonav.messages import CommandOutcome, CommandRecord
 from tellonav.tello.state import parse_state
 from tellonav.tello.video import H264Reassembler
@@ -237,5 +237,5 @@ def test_unusable_input_fails_in_one_line(
 def test_default_log_path_is_utc_stamped() -> None:
     import datetime as dt
 
-    p = default_log_path(dt.datetime(2026, 12, 13, 11, 45, 22, tzinfo=dt.UTC))
-    assert p == Path("logs/2026-12-13T11-45-22Z.mcap")
+    p = default_log_path("record", dt.datetime(2026, 12, 13, 11, 45, 22, tzinfo=dt.UTC))
+    assert p == Path("logs/20261213T114522Z-record.mcap")

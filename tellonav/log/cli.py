@@ -4,7 +4,6 @@ a scripted simulated flight rendered straight into a log, is the simulator's (:m
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import shlex
 import signal
@@ -18,8 +17,6 @@ from tellonav.errors import LogError
 from tellonav.log.reader import open_log
 from tellonav.log.recovery import Recovery, recover_log
 from tellonav.log.summary import RECOVERY_NOTE_KEY, Bound, Damage, LogSummary
-
-DEFAULT_LOG_DIR = Path("logs")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -268,20 +265,13 @@ def run_recover(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------- record
 
 
-def default_log_path(now_utc: dt.datetime | None = None) -> Path:
-    """``logs/<UTC date-time>.mcap``, e.g. ``logs/2026-12-13T11-45-22Z.mcap``."""
-    now_utc = now_utc or dt.datetime.now(dt.UTC)
-    return DEFAULT_LOG_DIR / f"{now_utc.strftime('%Y-%m-%dT%H-%M-%SZ')}.mcap"
-
-
 def _add_record_arguments(p: argparse.ArgumentParser) -> None:
-    from tellonav.cliargs import finite_float
+    from tellonav.cliargs import add_duration_argument
     from tellonav.tello.cli import add_link_arguments
 
     add_link_arguments(p)
-    p.add_argument("--out", help="log file (default logs/<UTC date-time>.mcap)")
-    p.add_argument("--duration", type=finite_float(0, 1e6, "s", lo_open=True),
-                   help="stop after this many seconds, (0, 1e6] s (default: until Ctrl-C)")
+    p.add_argument("--out", metavar="OUT.mcap", help="log file (default logs/<UTC time>-record.mcap)")
+    add_duration_argument(p, "until Ctrl-C")
     p.add_argument("--no-video", action="store_true", help="do not send streamon")
 
 
@@ -307,12 +297,13 @@ class _StopFlag:
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from tellonav.cliargs import default_log_path
     from tellonav.log.writer import FlightLogWriter
     from tellonav.tello.cli import link_config_from_args
     from tellonav.tello.link import Tello
 
     cfg = link_config_from_args(args)
-    out = Path(args.out) if args.out else default_log_path()
+    out = Path(args.out) if args.out else default_log_path("record")
     started = time.monotonic()
     with _StopFlag() as stop, FlightLogWriter.open(out) as writer:
         writer.write_run_info(command_line=shlex.join(sys.argv), drone=f"{cfg.drone_ip}:{cfg.drone_cmd_port}")
@@ -325,7 +316,7 @@ def run_record(args: argparse.Namespace) -> int:
                 f"{state.battery_frac * 100:.0f} %) to {out}; Ctrl-C stops",
                 flush=True,
             )
-            deadline = None if args.duration is None else started + args.duration
+            deadline = started + args.duration if args.duration else None
             while not stop.event.is_set():
                 remaining = 1.0 if deadline is None else min(1.0, deadline - time.monotonic())
                 if remaining <= 0:

@@ -14,7 +14,7 @@ import types
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from tellonav.cliargs import SEED, in_range, ipv4, port
+from tellonav.cliargs import add_camera_argument, add_seed_argument, in_range, ipv4, port
 from tellonav.errors import ConfigError
 from tellonav.messages import GroundTruth, LinkObserver
 from tellonav.sim import limits
@@ -78,9 +78,9 @@ def run_record(args: argparse.Namespace) -> int:
 
 def add_drone_arguments(p: argparse.ArgumentParser) -> None:
     """The simulated drone itself and its video: shared by ``sim`` and ``sim record``."""
-    p.add_argument("--camera", default="config/cameras/tello.yaml", help="camera YAML")
+    add_camera_argument(p)
     p.add_argument("--sdk", choices=("1.3", "2.0"), default="1.3", help="SDK version to speak")
-    p.add_argument("--seed", type=SEED, default=0, help="seed of wobble, noise and faults (a whole number >= 0)")
+    add_seed_argument(p, "the")
     p.add_argument("--fps", type=in_range(limits.FPS), default=30.0,
                    help=f"video frames per simulated second, {limits.FPS}")
     p.add_argument("--keyframe-interval", type=in_range(limits.KEYFRAME_INTERVAL), default=30,

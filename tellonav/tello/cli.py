@@ -21,12 +21,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_status)
 
 
-def add_link_arguments(p: argparse.ArgumentParser, drone_required: bool = False) -> None:
-    """The drone's address and every local port, as ``status``, ``record`` and ``slam`` take them."""
+def add_link_arguments(p: argparse.ArgumentParser, source: argparse._ActionsContainer | None = None) -> None:
+    """The drone's address and every local port, as ``status``, ``record`` and ``slam`` take them. With
+    ``source`` (a mutually exclusive group: ``slam``'s --drone or --replay), --drone goes there, without
+    a default."""
     d = TelloConfig()
-    if drone_required:
-        p.add_argument("--drone", type=ipv4(),
-                       help="drone IP: the simulator (127.0.0.x) or a real Tello (192.168.10.1)")
+    if source is not None:
+        source.add_argument("--drone", type=ipv4(),
+                            help="drone IP: the simulator (127.0.0.x) or a real Tello (192.168.10.1)")
     else:
         p.add_argument("--drone", type=ipv4(), default=d.drone_ip,
                        help=f"drone IP (default {d.drone_ip}, the real Tello)")
