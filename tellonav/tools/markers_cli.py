@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a PDF of markers to print at their exact size (by id, or a whole course)",
         description="Write a PDF of ArUco markers on A4 pages: each at its exact size (the black square, edge "
         "to edge) with its white border, its id and type beside it, and a 10 cm scale bar on every page to "
-        "check the printer's scaling. Print it at 100 %% (actual size), not 'fit to page'.",
+        "check the printer's scaling. Print it at 100 % (actual size), not 'fit to page'.",
     )
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--ids", type=marker_ids, metavar="ID,ID,...", help="the markers to print, like 1,2,3,50")
