@@ -14,28 +14,18 @@ minus the marker in the camera frame for x, y, z; measured minus target yaw (see
 
 from __future__ import annotations
 
-import json
-import math
 from typing import Any
 
 from control.controller import ControlStatus
 from control.events import ControlEvent
-from tellonav.errors import DecodeError
+from tellonav import jsonwire
+from tellonav.jsonwire import dump, finite, pose_json
 
 VERSION = 1
-
-
-def _fin(v: float | None) -> float | None:
-    return None if v is None or not math.isfinite(v) else float(v)
+__all__ = ["VERSION", "dump", "event_dict", "load", "status_dict"]
 
 
 def status_dict(drone: str, s: ControlStatus) -> dict[str, Any]:
-    pose = None
-    if s.world_T_body is not None:
-        pose = {
-            "position_m": [float(v) for v in s.world_T_body.t],
-            "orientation_xyzw": [float(v) for v in s.world_T_body.quat_xyzw()],
-        }
     return {
         "schema": "tellonav.control",
         "version": VERSION,
@@ -47,12 +37,12 @@ def status_dict(drone: str, s: ControlStatus) -> dict[str, Any]:
         "target_id": int(s.target_id),
         "error": None if s.error is None else [float(v) for v in s.error],
         "sticks": s.sticks.as_list(),
-        "pose_age_s": _fin(s.pose_age_s),
-        "latency_s": _fin(s.latency_s),
-        "battery_frac": _fin(s.battery_frac),
-        "height_m": _fin(s.height_m),
+        "pose_age_s": finite(s.pose_age_s),
+        "latency_s": finite(s.latency_s),
+        "battery_frac": finite(s.battery_frac),
+        "height_m": finite(s.height_m),
         "failsafe": s.failsafe,
-        "world_T_body": pose,
+        "world_T_body": None if s.world_T_body is None else pose_json(s.world_T_body),
         "visited": [int(i) for i in s.visited],
     }
 
@@ -69,18 +59,6 @@ def event_dict(drone: str, e: ControlEvent) -> dict[str, Any]:
     }
 
 
-def dump(obj: dict[str, Any]) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-
-
 def load(data: bytes, schema: str) -> dict[str, Any]:
     """The checked JSON object of a ``tellonav.control`` or ``tellonav.control_event`` message."""
-    try:
-        obj = json.loads(bytes(data).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DecodeError(f"{schema}: not JSON: {e}") from e
-    if not isinstance(obj, dict) or obj.get("schema") != schema:
-        raise DecodeError(f"expected schema {schema!r}")
-    if obj.get("version") != VERSION:
-        raise DecodeError(f"{schema}: unsupported version {obj.get('version')!r} (this reader knows {VERSION})")
-    return obj
+    return jsonwire.load(data, schema, VERSION)

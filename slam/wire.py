@@ -32,7 +32,6 @@ A reader must check ``schema`` and reject a ``version`` it does not know.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -40,15 +39,13 @@ from typing import Any
 import numpy as np
 
 from slam.types import FrameDetections, MapEstimate, MarkerEstimate, PoseEstimate
+from tellonav import jsonwire
 from tellonav.errors import DecodeError
 from tellonav.geometry import Transform
+from tellonav.jsonwire import pose_json
 from tellonav.messages import TelloState, state_from_dict, state_to_dict
 
 VERSION = 1
-
-
-def _pose_json(pose: Transform) -> dict[str, list[float]]:
-    return {"position_m": [float(v) for v in pose.t], "orientation_xyzw": [float(v) for v in pose.quat_xyzw()]}
 
 
 def _pose_from(d: Any, field: str) -> Transform:
@@ -75,21 +72,11 @@ def _marker_json(marker_id: int, size_m: float, **fields: Any) -> dict[str, Any]
 
 def _dump(schema: str, drone: str, fields: dict[str, Any]) -> bytes:
     """One message: ``schema``, ``version`` and ``drone`` first, then ``fields``."""
-    obj = {"schema": schema, "version": VERSION, "drone": drone, **fields}
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    return jsonwire.dump({"schema": schema, "version": VERSION, "drone": drone, **fields})
 
 
 def _load(data: bytes, schema: str) -> dict[str, Any]:
-    try:
-        obj = json.loads(bytes(data).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DecodeError(f"{schema}: not JSON: {e}") from e
-    if not isinstance(obj, dict) or obj.get("schema") != schema:
-        got = obj.get("schema") if isinstance(obj, dict) else type(obj).__name__
-        raise DecodeError(f"expected schema {schema!r}, got {got!r}")
-    if obj.get("version") != VERSION:
-        raise DecodeError(f"{schema}: unsupported version {obj.get('version')!r} (this reader knows {VERSION})")
-    return obj
+    return jsonwire.load(data, schema, VERSION)
 
 
 def encode_pose(drone: str, est: PoseEstimate, latency_ms: float, compute_ms: float | None = None) -> bytes:
@@ -101,8 +88,8 @@ def encode_pose(drone: str, est: PoseEstimate, latency_ms: float, compute_ms: fl
         drone,
         {
             "stamp_ns": int(est.stamp_ns),
-            "world_T_body": _pose_json(est.world_T_body),
-            "world_T_cam": _pose_json(est.world_T_cam),
+            "world_T_body": pose_json(est.world_T_body),
+            "world_T_cam": pose_json(est.world_T_cam),
             "covariance_body": _cov_json(est.covariance_body),
             "covariance_cam": _cov_json(est.covariance_cam),
             "markers_seen": [int(i) for i in est.markers_seen],
@@ -142,7 +129,7 @@ def decode_pose(data: bytes) -> PoseMessage:
 
 def encode_map(drone: str, m: MapEstimate) -> bytes:
     markers = [
-        _marker_json(k.marker_id, k.size_m, **_pose_json(k.world_T_marker), covariance=_cov_json(k.covariance))
+        _marker_json(k.marker_id, k.size_m, **pose_json(k.world_T_marker), covariance=_cov_json(k.covariance))
         for k in m.markers
     ]
     header = {"map_version": int(m.version), "origin_id": int(m.origin_id), "dictionary": m.dictionary}
