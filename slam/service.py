@@ -25,6 +25,7 @@ import numpy as np
 from slam import wire
 from slam.inputs import InputFrame, open_input
 from slam.pipeline import SlamPipeline, StepResult
+from slam.scene import SlamScene
 from slam.types import MapEstimate
 from tellonav.bus import topic
 from tellonav.messages import TelloState, is_on_ground
@@ -128,6 +129,7 @@ class SlamService:
         self.pipeline = pipeline
         self.publisher = publisher
         self.flight_log = flight_log
+        self._scene = None if flight_log is None else SlamScene(flight_log, pipeline.camera)
         self.clock_ns = clock_ns
         self.latency_from_stamp = latency_from_stamp
         self.stats = Stats()
@@ -184,6 +186,8 @@ class SlamService:
         # once a second, and at once when the status changes (the controller acts on "lost")
         if t1 - self._last_health_ns >= HEALTH_PERIOD_NS or status != self._last_status:
             self._last_health_ns = t1
+            if status != self._last_status:
+                log.info("%s: localisation %s", self.drone, status)
             self._last_status = status
             self.publish_health(t1)
         return result
@@ -200,6 +204,8 @@ class SlamService:
         fl.write_json_bytes(
             "/slam/detections", result.detections.stamp_ns, detections, "tellonav.detections", {"type": "object"}
         )
+        if self._scene is not None:
+            self._scene.on_frame(result.detections, est if pose is not None else None, result.map)
 
     def health(self, now_ns: int, status: str | None = None, message: str = "") -> wire.Health:
         st = self.stats

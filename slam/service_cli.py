@@ -24,6 +24,8 @@ from tellonav.cliargs import (
     log_path_from_args,
 )
 from tellonav.errors import ConfigError
+from tellonav.live import add_foxglove_arguments, null_writer, serve_live
+from tellonav.log.handler import logging_to
 from tellonav.tello.cli import add_link_arguments, link_config_from_args
 
 
@@ -59,6 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="do not send rc 0 0 0 0 when the controller's liveliness disappears in flight",
     )
+    add_foxglove_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -120,16 +123,19 @@ def _run(args: argparse.Namespace, pipeline: SlamPipeline, stop: threading.Event
         flight_log = FlightLogWriter.open(out)
         flight_log.write_metadata("slam", {k: str(v) for k, v in vars(args).items() if k != "func"})
         print(f"tellonav slam: writing {out}", file=sys.stderr)
+    if flight_log is None and args.foxglove:
+        flight_log = null_writer()  # the live view mirrors a writer that keeps nothing
     try:
         with open_session(bus) as session:
             publisher = SlamPublisher(session, args.name)
             service = SlamService(pipeline, publisher, flight_log, latency_from_stamp=bool(args.drone))
             ran = False  # a source that fails before its first frame leaves its error as the only line
             try:
-                if args.replay:
-                    service.run(replay_source(Path(args.replay), args.realtime, stop), stop)
-                else:
-                    _run_live(args, service, flight_log, stop, session)
+                with serve_live(flight_log, args.foxglove, args.foxglove_port, "slam"), logging_to(flight_log):
+                    if args.replay:
+                        service.run(replay_source(Path(args.replay), args.realtime, stop), stop)
+                    else:
+                        _run_live(args, service, flight_log, stop, session)
                 ran = True
             except KeyboardInterrupt:
                 ran = True

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import socket
@@ -14,17 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rendered import render_walls_log
 
 from slam import wire
 from tellonav.bus import BusConfig, open_session
-from tellonav.camera import load_camera
-from tellonav.course import load_course
 from tellonav.geometry import Transform
 from tellonav.log.reader import open_log
-from tellonav.log.writer import FlightLogWriter
-from tellonav.messages import AccessUnit
-from tellonav.sim.encode import H264Encoder, is_keyframe
-from tellonav.sim.render import Renderer, RenderOptions
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -62,22 +56,8 @@ def _wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
 @pytest.fixture(scope="module")
 def wall_log(tmp_path_factory) -> tuple[Path, list[Transform]]:
     """A short recorded flight past the wall course: rendered, encoded, logged as a live one would be."""
-    course = load_course(REPO / "config/courses/walls.yaml")
-    camera = load_camera(REPO / "config/cameras/tello.yaml")
-    renderer = Renderer(course, camera, RenderOptions(noise_sigma=2.0))
-    encoder = H264Encoder(camera.width, camera.height, fps=30, keyframe_interval=15)
-    rng = np.random.default_rng(5)
     path = tmp_path_factory.mktemp("replay") / "walls.mcap"
-    truths = []
-    with FlightLogWriter.open(path) as log:
-        for i in range(45):
-            world_T_body = Transform.from_rpy(0, 0, math.pi / 2, [0.3 * math.sin(i / 15), -2.2 + 0.01 * i, -0.1])
-            truths.append(world_T_body)
-            img = renderer.render(world_T_body * camera.body_T_cam, rng)
-            stamp = 1_000_000_000 + i * 33_333_333
-            for unit in encoder.encode(img):
-                log.on_access_unit(AccessUnit(stamp, unit, is_keyframe(unit)))
-    return path, truths
+    return path, render_walls_log(path)
 
 
 def test_replay_publishes_pose_map_health_and_liveliness(wall_log, tmp_path):

@@ -12,11 +12,18 @@ STATE = "/tello/state"  # JSON TelloState (SI, forward-left-up)
 STATE_RAW = "/tello/state_raw"  # JSON {"text": ...}: the packet as it arrived, also unparsable ones
 COMMANDS = "/tello/commands"  # JSON CommandRecord
 GROUND_TRUTH = "/sim/ground_truth"  # foxglove.PoseInFrame, frame_id "world", pose = world_T_body
-TF = "/tf"  # foxglove.FrameTransform world -> body (so Foxglove's 3D panel shows the drone)
+TF = "/tf"  # foxglove.FrameTransform: world -> body, body -> cam, world -> marker<id> (Foxglove's 3D panel)
+CAMERA_CALIBRATION = "/tello/calibration"  # foxglove.CameraCalibration, frame_id "cam" (the video's)
+LOG = "/log"  # foxglove.Log: the program's own log lines
+SLAM_MARKERS = "/slam/markers"  # foxglove.SceneUpdate: each mapped marker's plate and id, in marker<id>
+SLAM_TRAJECTORY = "/slam/trajectory"  # foxglove.PosesInFrame: world_T_body so far, decimated
+CONTROL_TARGET = "/control/target"  # foxglove.PoseInFrame: world_T_marker of the controller's target
+CONTROL_ERROR = "/control/error"  # JSON tellonav.ControlError: the controller's error to its target
 
 STATE_SCHEMA_NAME = "tellonav.TelloState"
 STATE_RAW_SCHEMA_NAME = "tellonav.RawState"
 COMMAND_SCHEMA_NAME = "tellonav.CommandRecord"
+CONTROL_ERROR_SCHEMA_NAME = "tellonav.ControlError"
 
 RUN_METADATA_NAME = "tellonav.run"  # metadata record: course, camera, seed, command line
 
@@ -77,4 +84,22 @@ COMMAND_JSON_SCHEMA: dict[str, Any] = {
         "attempt": {"type": "integer"},
     },
     "required": ["command", "sent_ns", "reply", "reply_ns", "outcome", "attempt"],
+}
+
+CONTROL_ERROR_JSON_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": CONTROL_ERROR_SCHEMA_NAME,
+    "description": "The thesis's error to the target marker (control/alignment.py): target minus the marker "
+    "in the camera frame for x, y, z; measured minus target yaw. Stamp: the controller's monotonic clock.",
+    "type": "object",
+    "properties": {
+        "stamp_ns": {"type": "integer"},
+        "target_id": {"type": "integer"},
+        "x_m": _NUMBER,
+        "y_m": _NUMBER,
+        "z_m": _NUMBER,
+        "yaw_deg": _NUMBER,
+        "mode": {"type": "string", "description": "what the sticks do: track, search, hover, ..."},
+    },
+    "required": ["stamp_ns", "target_id", "x_m", "y_m", "z_m", "yaw_deg", "mode"],
 }
