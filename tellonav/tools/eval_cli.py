@@ -55,6 +55,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="TOPIC",
         help=f"TRUTH's pose topic, a log (default {SIM_TRUTH_TOPIC} if it has it, else {SLAM_BODY_TOPIC})",
     )
+    add_comparison_arguments(p)
+    p.add_argument("--plot", metavar="OUT.png", help="draw estimate and truth from above and the error over time")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=run)
+
+
+def add_comparison_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of how an estimate is compared with its truth (a Motive TRUTH's body and frame, the time
+    offset and its search, the alignment, the association tolerance, the RPE's delta): ``tellonav eval``'s,
+    also ``tellonav report``'s. :func:`eval_config` reads them."""
     p.add_argument("--truth-body", metavar="NAME", help="the rigid body of a Motive TRUTH (default: its only one)")
     p.add_argument(
         "--truth-frame-body",
@@ -110,9 +120,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="M",
         help=f"RPE over M metres of the truth's path, {RPE_DELTA_M.range}, default 0.5",
     )
-    p.add_argument("--plot", metavar="OUT.png", help="draw estimate and truth from above and the error over time")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.set_defaults(func=run)
 
 
 # ----------------------------------------------------------------------------------- reading the inputs
@@ -196,7 +203,8 @@ def load(path_text: str, role: str, args: argparse.Namespace) -> Loaded:
     return Loaded(parse_tum(text, str(path)), "tum", "the file's frame")
 
 
-def _config(args: argparse.Namespace) -> EvalConfig:
+def eval_config(args: argparse.Namespace) -> EvalConfig:
+    """The EvalConfig of :func:`add_comparison_arguments`' options."""
     if not args.find_offset:
         for option in ("offset_window", "offset_align"):
             if getattr(args, option) is not None:
@@ -343,7 +351,7 @@ def text_lines(ev: Evaluation, estimate: Loaded, truth: Loaded) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     plot = _check_plot_path(args.plot) if args.plot else None
-    config = _config(args)
+    config = eval_config(args)
     estimate = load(args.estimate, "estimate", args)
     truth = load(args.truth, "truth", args)
     ev = evaluate(estimate.trajectory, truth.trajectory, config)
@@ -360,4 +368,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["Loaded", "load", "register", "report", "run", "text_lines"]
+__all__ = ["Loaded", "add_comparison_arguments", "eval_config", "load", "register", "report", "run", "text_lines"]
