@@ -14,6 +14,8 @@ noise; markers PnP keeps leaving out are re-initialised; new markers are confirm
 keyframe when it adds one or sees the map from a new place, and markers that keyframe reprojects badly
 are re-initialised; its own pose is fused with the prediction; and the result is given in ``world``.
 The map is built from each frame's own pose, never the fused one (a filtered pose lags the motion).
+``update`` is ``localise`` (up to the fused pose: numpy and OpenCV, no gtsam) then ``update_map`` (the
+rest); a live caller publishes the pose between the two, so iSAM2's work is not on the frame's path.
 ``current_map`` reads the graph; ``batch_optimize`` re-solves everything from the frames' records.
 
 Frames: ``internal`` is the graph's frame, ``world`` the output's (``slam.world``). Covariances 6x6,
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,8 +36,8 @@ from slam.config import REJECTION_REASONS, EstimatorConfig
 from slam.confirm import Confirmation
 from slam.corner_noise import CornerNoise
 from slam.graph import MarkerGraph
-from slam.localise import Localiser
-from slam.motion import MotionFilter
+from slam.localise import Localiser, Located
+from slam.motion import MotionFilter, Prediction
 from slam.projection import up_in_cam
 from slam.types import FrameDetections, MapEstimate, MarkerDetection, MarkerEstimate, PoseEstimate
 from tellonav.camera import CameraModel
@@ -44,6 +46,19 @@ from tellonav.geometry import Transform
 from tellonav.messages import TelloState
 
 __all__ = ["REJECTION_REASONS", "EstimatorConfig", "MarkerSlam"]
+
+
+@dataclass(frozen=True, eq=False)
+class _MapWork:
+    """A frame ``localise`` located, waiting for ``update_map``: its index in the frame records, the
+    detections with candidates, its own location (``internal`` frame), the velocity's prediction and
+    the state it came with."""
+
+    index: int
+    dets: tuple[MarkerDetection, ...]
+    own: Located
+    prediction: Prediction | None
+    state: TelloState | None
 
 
 class MarkerSlam:
@@ -61,6 +76,7 @@ class MarkerSlam:
         self._rejections: Counter[tuple[int, str]] = Counter()
         self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
         self._map_cache: MapEstimate | None = None
+        self._pending: _MapWork | None = None  # the located frame whose map update is still to come
 
     # --- what it has found -------------------------------------------------------------------------
     @property
@@ -120,7 +136,18 @@ class MarkerSlam:
 
     # --- one frame ---------------------------------------------------------------------------------
     def update(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:
-        """Process one frame; the camera/body pose in ``world``, or None while nothing anchors or locates it."""
+        """Process one frame: ``localise`` and then ``update_map``; the camera/body pose in ``world`` after
+        the map's update (a keyframe's as iSAM2 leaves it), or None while nothing anchors or locates it."""
+        located = self.localise(frame, state)
+        settled = self.update_map()
+        return located if settled is None else settled
+
+    def localise(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:
+        """The fast half of ``update``: the frame located against the map as it stands (no gtsam), fused
+        with the velocity's prediction; the pose in ``world``, or None. What it means for the map (new
+        markers, a keyframe, suspected flips) waits for ``update_map``, which a live caller runs after
+        publishing this pose; a frame's map update still waiting is done first, so frames stay in order."""
+        self._settle()
         index = len(self._frames)
         self._frames.append(FrameRecord(frame, state))
         dets = [d for d in frame.detections if d.candidates]
@@ -148,6 +175,27 @@ class MarkerSlam:
         own = location.located
         if own is None:
             return self._track_on_pending(index, dets, up_cam)
+        self._pending = _MapWork(index, tuple(dets), own, prediction, state)
+        fused = self._motion.peek(own.internal_T_cam, own.covariance, prediction)
+        used = tuple(sorted(d.marker_id for d in own.used))
+        return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, used, False, own.rms_px)
+
+    def update_map(self) -> PoseEstimate | None:
+        """The graph's half of ``update`` for the last frame ``localise`` located: suspected flips
+        re-initialised, new markers confirmed, a keyframe (iSAM2) when the frame adds a marker or a new
+        view, and the motion model settled on it. Its pose in ``world`` after that, or None when no
+        frame waits. The map is built from the frame's own pose, not the fused one."""
+        return self._settle()
+
+    def _settle(self) -> PoseEstimate | None:
+        """``update_map``'s work; what ``localise`` and the map's readers call, to keep frames in order."""
+        work, self._pending = self._pending, None
+        if work is None:
+            return None
+        index, dets, own, prediction, state = work.index, list(work.dets), work.own, work.prediction, work.state
+        frame = self._frames[index].detections
+        stamp_ns = frame.stamp_ns
+        graph = self._graph
         used_ids = {d.marker_id for d in own.used}
         for i in graph.suspects(dets, used_ids):
             self._reinitialise(stamp_ns, i)
@@ -227,6 +275,7 @@ class MarkerSlam:
         """Map every pending marker from the evidence there is: for input that will bring no further
         view (a single photo). Per marker, its latest view's candidate (``Confirmation.settle``) enters,
         observed by that view's keyframe (or a new one). Returns the ids added."""
+        self._settle()
         graph = self._graph
         sigma_px = self._corner_noise.sigma_px
         added = []
@@ -289,6 +338,7 @@ class MarkerSlam:
         ``frame_covariances=False`` leaves the frames' covariances NaN: each costs a marginal of the full
         graph (milliseconds apiece), which dominates a long flight's build, and a trajectory file does
         not carry them. Marker covariances (``covariances``) are few and always worth computing."""
+        self._settle()
         if not self._graph.in_graph:
             raise EstimatorError("batch_optimize: no marker has been mapped yet")
         solution = batch_optimize(

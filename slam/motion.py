@@ -134,6 +134,11 @@ class MotionFilter:
             self._judge(fused.motion_from is not None)
         return fused
 
+    def peek(self, internal_T_cam: Transform, covariance: np.ndarray, prediction: Prediction | None) -> Fused:
+        """``fuse`` without counting the prediction for the velocity's check: the pose a frame is
+        published with before its map update, which then settles it with ``fuse``."""
+        return self._fuse(internal_T_cam, covariance, prediction)
+
     def _fuse(self, internal_T_cam: Transform, covariance: np.ndarray, prediction: Prediction | None) -> Fused:
         if prediction is None or not np.all(np.isfinite(covariance)):
             return Fused(internal_T_cam, covariance, None)

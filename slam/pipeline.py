@@ -5,6 +5,8 @@ lock-step flights go through. Pure: the caller brings images, stamps and states.
 the next frame), a picture (detected here), or a set of detections (another detector's CSV, or pictures
 detected ahead on other threads). A picture or a detection set goes through the estimator, chosen by
 method name (``Estimator``: ``MarkerSlam`` or ``ChainSlam``), and comes back as a ``StepResult``.
+The live service splits a step in two, ``localise`` (the pose, published at once) and ``update_map``
+(iSAM2 and the new map), so the graph's work is off the frame-to-pose path; the sum is ``step``.
 
 A drone in the air needs its pose more than a perfect graph: if the iSAM2 estimator throws (gtsam can,
 on an indeterminate system), the pipeline (``recover``) keeps the last map it gave out, starts a fresh
@@ -90,6 +92,17 @@ class StepResult:
     failure: EstimatorError | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class MapUpdate:
+    """What a located frame's map update gave (``SlamPipeline.update_map``): the frame's pose as the
+    update settled it (None when nothing waited), the new map when it changed (and the pipeline gives
+    maps), and the estimator's failure it recovered from."""
+
+    estimate: PoseEstimate | None
+    map: MapEstimate | None
+    failure: EstimatorError | None = None
+
+
 class SlamPipeline:
     """``MarkerDetector`` followed by the ``method``'s estimator; ``step`` per input (see the module).
 
@@ -118,6 +131,7 @@ class SlamPipeline:
         self.last_map: MapEstimate | None = None  # the newest map a step returned (kept across restarts)
         self.state: TelloState | None = None  # the newest state: the next frame's
         self._map_version_given = -1
+        self._stamp_ns = 0  # the frame localise last took: a failed map update is reported at its stamp
 
     @property
     def velocity_trusted(self) -> bool:
@@ -127,25 +141,65 @@ class SlamPipeline:
     def step(self, item: InputFrame) -> StepResult | None:
         """One input: a state is kept for the next frame (None returned); a picture is detected, and it
         or a detection set estimated."""
-        if item.state is not None:
-            self.state = item.state
-        if item.detections is not None:
-            frame = item.detections
-        elif item.image is not None:
-            frame = self.detector.detect(item.image, self.camera, item.stamp_ns)
-        else:
+        frame = self._frame(item)
+        if frame is None:
             return None
         try:
             estimate = self.estimator.update(frame, self.state)
-            new_map = None
-            if self.maps and self.estimator.map_version != self._map_version_given:
-                self._map_version_given = self.estimator.map_version
-                new_map = self.last_map = self.estimator.current_map()
+            new_map = self._new_map()
         except Exception as e:  # any estimator failure: see the module docstring
             if not self.recover:
                 raise
             return StepResult(frame, None, None, self._restart(frame.stamp_ns, e))
         return StepResult(frame, estimate, new_map)
+
+    def localise(self, item: InputFrame) -> StepResult | None:
+        """``step`` up to the pose, for a live caller that publishes it at once and then calls
+        ``update_map``: with the isam2 estimator only its fast half (``MarkerSlam.localise``: no gtsam),
+        so the result's map is None; another estimator does its whole update here."""
+        frame = self._frame(item)
+        if frame is None:
+            return None
+        self._stamp_ns = frame.stamp_ns
+        try:
+            if isinstance(self.estimator, MarkerSlam):
+                estimate = self.estimator.localise(frame, self.state)
+            else:
+                estimate = self.estimator.update(frame, self.state)
+        except Exception as e:  # any estimator failure: see the module docstring
+            if not self.recover:
+                raise
+            return StepResult(frame, None, None, self._restart(frame.stamp_ns, e))
+        return StepResult(frame, estimate, None)
+
+    def update_map(self) -> MapUpdate:
+        """The rest of ``step`` for the frame ``localise`` last took: the estimator's map update
+        (``MarkerSlam.update_map``: iSAM2) and the new map when it changed."""
+        try:
+            settled = self.estimator.update_map() if isinstance(self.estimator, MarkerSlam) else None
+            return MapUpdate(settled, self._new_map())
+        except Exception as e:  # any estimator failure: see the module docstring
+            if not self.recover:
+                raise
+            return MapUpdate(None, None, self._restart(self._stamp_ns, e))
+
+    def _frame(self, item: InputFrame) -> FrameDetections | None:
+        """A state is kept for the next frame (None); a picture is detected; a detection set is as it is."""
+        if item.state is not None:
+            self.state = item.state
+        if item.detections is not None:
+            return item.detections
+        if item.image is not None:
+            return self.detector.detect(item.image, self.camera, item.stamp_ns)
+        return None
+
+    def _new_map(self) -> MapEstimate | None:
+        """The map when it changed since the last one given (and the pipeline gives maps), else None."""
+        if not self.maps or self.estimator.map_version == self._map_version_given:
+            return None
+        self._map_version_given = self.estimator.map_version
+        self.last_map = self.estimator.current_map()
+        return self.last_map
 
     def _restart(self, stamp_ns: int, cause: Exception) -> EstimatorError:
         prior = self.last_map if self.last_map is not None and self.last_map.markers else None

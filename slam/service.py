@@ -13,10 +13,11 @@ This module is an edge: sockets, zenoh, files, clocks and threads live here, the
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from slam import wire
 from slam.inputs import InputFrame, open_input
-from slam.pipeline import SlamPipeline, StepResult
+from slam.pipeline import MapUpdate, SlamPipeline, StepResult
 from slam.scene import SlamScene
 from slam.types import MapEstimate
 from tellonav.bus import topic
@@ -35,6 +36,8 @@ log = logging.getLogger("tellonav.slam")
 DEGRADED_FOR_NS = 10_000_000_000  # health says degraded this long after an estimator failure
 HEALTH_PERIOD_NS = 1_000_000_000
 LOST_AFTER_NS = 1_000_000_000  # localised before, but no frame since this long: health says lost
+LATENCY_BIN_MS = 0.1  # the whole run's latency histogram: 0.1 ms bins up to 2 s
+LATENCY_BINS = 20_000
 
 
 class SlamPublisher:
@@ -85,14 +88,21 @@ class SlamPublisher:
 
 
 class Stats:
-    """Per-frame latency bookkeeping for the health message (milliseconds)."""
+    """Per-frame bookkeeping for the health message and the summary (milliseconds).
+
+    ``percentile`` is over the last ``window`` frames (health's, about 10 s); ``run_percentile`` over the
+    whole run, from a histogram of ``LATENCY_BIN_MS`` bins, so that a day's flight holds no more memory
+    than a minute's. ``skipped`` counts decoded pictures never estimated because a newer one was waiting.
+    """
 
     def __init__(self, window: int = 300) -> None:
         self.frames = 0
         self.localised = 0
+        self.skipped = 0
         self.latency_ms: deque[float] = deque(maxlen=window)
         self.frame_stamps: deque[int] = deque(maxlen=window)
         self.last_localised_ns: int | None = None  # the newest localised frame's stamp
+        self._histogram = np.zeros(LATENCY_BINS + 1, dtype=np.int64)  # the last bin: LATENCY_BINS bins and over
 
     def add(self, stamp_ns: int, latency_ms: float, localised: bool) -> None:
         self.frames += 1
@@ -101,6 +111,19 @@ class Stats:
             self.last_localised_ns = stamp_ns
         self.latency_ms.append(latency_ms)
         self.frame_stamps.append(stamp_ns)
+        self._histogram[min(max(int(latency_ms / LATENCY_BIN_MS), 0), LATENCY_BINS)] += 1
+
+    def skip(self, n: int) -> None:
+        """``n`` pictures were passed over for a newer one."""
+        self.skipped += n
+
+    def run_percentile(self, q: float) -> float:
+        """The ``q``-th percentile of the latency over every frame so far (ms, the bin's middle)."""
+        n = int(self._histogram.sum())
+        if n == 0:
+            return float("nan")
+        rank = max(1, math.ceil(q / 100 * n))
+        return (int(np.searchsorted(np.cumsum(self._histogram), rank)) + 0.5) * LATENCY_BIN_MS
 
     def fps(self) -> float:
         if len(self.frame_stamps) < 2 or self.frame_stamps[-1] == self.frame_stamps[0]:
@@ -151,14 +174,25 @@ class SlamService:
             self.publisher.state(wire.encode_state(self.drone, state))
 
     def on_frame(self, frame: InputFrame) -> StepResult:
+        """One picture: detection and localisation, the pose published at once (its latency ends there),
+        then the map's update (iSAM2), the new map, the log and the health: the graph's work waits for
+        no frame, and no frame waits for it but the next. Returns what the frame gave, map and failure
+        of both halves included."""
         t0 = self.clock_ns()
-        result = self.pipeline.step(frame)
+        located = self.pipeline.localise(frame)
         t1 = self.clock_ns()
-        assert result is not None, "on_frame takes pictures"
+        assert located is not None, "on_frame takes pictures"
         latency_ms = ((t1 - frame.stamp_ns) if self.latency_from_stamp else (t1 - t0)) / 1e6
-        est = result.estimate
+        est = located.estimate
+        # each message is encoded once, then published and logged as the same bytes
+        pose = None if est is None else wire.encode_pose(self.drone, est, latency_ms, (t1 - t0) / 1e6)
+        if self.publisher and pose is not None:
+            self.publisher.pose(pose)
+        update = self.pipeline.update_map() if located.failure is None else MapUpdate(None, None)
+        t2 = self.clock_ns()
+        result = StepResult(located.detections, est, update.map, located.failure or update.failure)
         if result.failure is not None:
-            self._failure = (t1, str(result.failure))
+            self._failure = (t2, str(result.failure))
             if self.flight_log is not None:
                 self.flight_log.write_json(
                     "/slam/failure",
@@ -167,16 +201,11 @@ class SlamService:
                     "tellonav.failure",
                     {"type": "object"},
                 )
-            self.publish_health(t1)
-        # each message is encoded once, then published and logged as the same bytes
-        compute_ms = (t1 - t0) / 1e6
+            self.publish_health(t2)
         detections = wire.encode_detections(self.drone, result.detections)
-        pose = None if est is None else wire.encode_pose(self.drone, est, latency_ms, compute_ms)
         new_map = None if result.map is None else wire.encode_map(self.drone, result.map)
         if self.publisher:
             self.publisher.detections(detections)
-            if pose is not None:
-                self.publisher.pose(pose)
             if new_map is not None:
                 self.publisher.map(new_map)
         if self.flight_log is not None:
@@ -184,12 +213,12 @@ class SlamService:
         self.stats.add(frame.stamp_ns, latency_ms, est is not None)
         status = self._status()
         # once a second, and at once when the status changes (the controller acts on "lost")
-        if t1 - self._last_health_ns >= HEALTH_PERIOD_NS or status != self._last_status:
-            self._last_health_ns = t1
+        if t2 - self._last_health_ns >= HEALTH_PERIOD_NS or status != self._last_status:
+            self._last_health_ns = t2
             if status != self._last_status:
                 log.info("%s: localisation %s", self.drone, status)
             self._last_status = status
-            self.publish_health(t1)
+            self.publish_health(t2)
         return result
 
     def _log(self, result: StepResult, detections: bytes, pose: bytes | None, new_map: bytes | None) -> None:
@@ -231,6 +260,7 @@ class SlamService:
             st.fps(),
             state_age,
             velocity_trusted,
+            st.skipped,
         )
 
     def _status(self) -> str:
@@ -243,8 +273,11 @@ class SlamService:
         return "ok"
 
     def publish_health(self, now_ns: int, status: str | None = None, message: str = "") -> None:
+        data = wire.encode_health(self.health(now_ns, status, message))
         if self.publisher:
-            self.publisher.health(wire.encode_health(self.health(now_ns, status, message)))
+            self.publisher.health(data)
+        if self.flight_log is not None:  # the flight's latency and skipped frames, for the benchmarks
+            self.flight_log.write_json_bytes("/slam/health", now_ns, data, "tellonav.health", {"type": "object"})
 
     def run(self, source: Iterator[InputFrame], stop: threading.Event | None = None) -> None:
         for item in source:
@@ -319,8 +352,12 @@ class ControllerGuard:
             log.debug("undeclare failed: %s", e)
 
 
-def live_source(tello: Any, stop: threading.Event, idle_s: float = 1.0) -> Iterator[InputFrame]:
-    """Newest frames (stale ones are dropped by the driver) and each new state of a connected Tello."""
+def live_source(
+    tello: Any, stop: threading.Event, idle_s: float = 1.0, on_skipped: Callable[[int], None] | None = None
+) -> Iterator[InputFrame]:
+    """The newest frame and each new state of a connected Tello. The driver decodes every picture (the
+    H.264 references need them) but keeps only the newest, so pictures decoded while the service was busy
+    are never estimated, and no backlog builds: ``on_skipped(n)`` hears how many each time."""
     last_index = -1
     last_state_ns = -1
     while not stop.is_set():
@@ -331,14 +368,21 @@ def live_source(tello: Any, stop: threading.Event, idle_s: float = 1.0) -> Itera
             last_state_ns = state.stamp_ns
             yield InputFrame(state.stamp_ns, state=state)
         if frame is not None:
+            if on_skipped is not None and last_index >= 0 and frame.index > last_index + 1:
+                on_skipped(frame.index - last_index - 1)
             last_index = frame.index
             yield InputFrame(frame.stamp_ns, image=frame.image)
 
 
-def replay_source(path: Path, realtime: bool, stop: threading.Event) -> Iterator[InputFrame]:
-    """Frames and states of a flight log in log order; ``realtime`` paces them by their stamps."""
+def replay_source(
+    path: Path, realtime: bool, stop: threading.Event, on_skipped: Callable[[int], None] | None = None
+) -> Iterator[InputFrame]:
+    """Frames and states of a flight log in log order (every picture decoded). ``realtime`` paces them
+    by their stamps and, as live, passes over a picture already later than one frame interval (the next
+    is due): a slow step leaves no backlog. ``on_skipped(1)`` hears each."""
     t_first: int | None = None
     wall0 = time.monotonic_ns()
+    last_image_ns: int | None = None
     for item in open_input(path):
         if stop.is_set():
             return
@@ -347,4 +391,11 @@ def replay_source(path: Path, realtime: bool, stop: threading.Event) -> Iterator
             delay = (item.stamp_ns - t_first) - (time.monotonic_ns() - wall0)
             if delay > 0:
                 time.sleep(delay / 1e9)
+            if item.image is not None:
+                late = last_image_ns is not None and -delay > item.stamp_ns - last_image_ns
+                last_image_ns = item.stamp_ns
+                if late and item.state is None:
+                    if on_skipped is not None:
+                        on_skipped(1)
+                    continue
         yield item

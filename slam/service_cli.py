@@ -133,7 +133,7 @@ def _run(args: argparse.Namespace, pipeline: SlamPipeline, stop: threading.Event
             try:
                 with serve_live(flight_log, args.foxglove, args.foxglove_port, "slam"), logging_to(flight_log):
                     if args.replay:
-                        service.run(replay_source(Path(args.replay), args.realtime, stop), stop)
+                        service.run(replay_source(Path(args.replay), args.realtime, stop, service.stats.skip), stop)
                     else:
                         _run_live(args, service, flight_log, stop, session)
                 ran = True
@@ -163,7 +163,7 @@ def _run_live(
         if not args.no_guard:
             guard = ControllerGuard(session, args.name, tello.channel.send_no_reply, lambda: tello.state, flight_log)
         try:
-            service.run(live_source(tello, stop), stop)
+            service.run(live_source(tello, stop, on_skipped=service.stats.skip), stop)
         finally:
             if guard is not None:
                 guard.close()
@@ -178,9 +178,10 @@ def _now() -> int:
 def _print_summary(service: SlamService) -> None:
     st = service.stats
     m = service.last_map
+    # the whole run's latency (frame receipt to pose publication), not health's last 10 s
     print(
-        f"tellonav slam: {st.frames} frames, {st.localised} localised, latency median "
-        f"{st.percentile(50):.1f} ms p99 {st.percentile(99):.1f} ms; map: "
+        f"tellonav slam: {st.frames} frames, {st.localised} localised, {st.skipped} skipped for a newer one; "
+        f"frame -> pose median {st.run_percentile(50):.1f} ms p99 {st.run_percentile(99):.1f} ms; map: "
         f"{len(m.markers) if m else 0} markers",
         file=sys.stderr,
     )

@@ -18,10 +18,12 @@ a right perturbation (in the body / camera frame).
 
 ``tellonav/<drone>/health`` — ``{"schema": "tellonav.health", "version": 1, "drone", "stamp_ns",
 "status": "ok"|"searching"|"lost"|"degraded"|"stopped", "message", "frames", "frames_localised",
-"latency_ms_median", "latency_ms_p99", "video_fps", "state_age_s", "velocity_trusted"}``. ``searching``:
-not localised yet; ``lost``: localised before, but no frame for the last second was;
-``velocity_trusted`` false once the estimator stopped using the Tello's velocity (absent in older
-messages: read as true).
+"latency_ms_median", "latency_ms_p99", "video_fps", "state_age_s", "velocity_trusted",
+"frames_skipped"}``. ``searching``: not localised yet; ``lost``: localised before, but no frame for the
+last second was; the latencies (ms, frame receipt to pose publication) over about the last 10 s;
+``velocity_trusted`` false once the estimator stopped using the Tello's velocity; ``frames_skipped``
+the decoded pictures the service passed over for a newer one since it started (the last two absent in
+older messages: read as true and 0).
 
 ``tellonav/<drone>/state`` — ``{"schema": "tellonav.state", "version": 1, "drone", "stamp_ns", "sdk",
 "roll_rad", …}``: the Tello state in SI, its fields as :func:`tellonav.messages.state_to_dict` names
@@ -189,6 +191,7 @@ class Health:
     video_fps: float
     state_age_s: float | None
     velocity_trusted: bool = True
+    frames_skipped: int = 0  # decoded pictures passed over for a newer one (never estimated)
 
 
 def encode_health(h: Health) -> bytes:
@@ -209,6 +212,7 @@ def encode_health(h: Health) -> bytes:
             "video_fps": fin(h.video_fps),
             "state_age_s": fin(h.state_age_s),
             "velocity_trusted": bool(h.velocity_trusted),
+            "frames_skipped": int(h.frames_skipped),
         },
     )
 
@@ -229,6 +233,7 @@ def decode_health(data: bytes) -> Health:
             nan if o["video_fps"] is None else float(o["video_fps"]),
             None if o["state_age_s"] is None else float(o["state_age_s"]),
             bool(o.get("velocity_trusted", True)),
+            int(o.get("frames_skipped", 0)),
         )
     except (KeyError, TypeError, ValueError) as e:
         raise DecodeError(f"tellonav.health: missing or bad field: {e}") from e

@@ -31,11 +31,14 @@ def test_the_pipeline_restarts_a_failed_estimator_on_its_last_map() -> None:
     def boom(*_args, **_kw):
         raise RuntimeError("Indeterminant linear system detected while working near variable 7710162562438676485")
 
-    first.update = boom  # what gtsam raises inside iSAM2 on a degenerate system
+    # what gtsam raises inside iSAM2 on a degenerate system: the service's map update is where iSAM2 runs
+    first.update = first.update_map = boom
     fd, wTc = frames[half]
     image = Renderer(course, CAM, RenderOptions()).render(wTc, np.random.default_rng(3))
     result = service.on_frame(InputFrame(fd.stamp_ns, image=image))
-    assert result.detections.detections and result.estimate is None and isinstance(result.failure, EstimatorError)
+    assert result.detections.detections and isinstance(result.failure, EstimatorError)
+    # the frame was localised (and its pose published) before its map update failed
+    assert result.estimate is not None and result.estimate.world_T_cam.distance_to(wTc) < 0.02
     assert f"at stamp {fd.stamp_ns} ns" in str(result.failure) and "Indeterminant" in str(result.failure)
     assert f"last map ({len(before.markers)} markers)" in str(result.failure)
     assert isinstance(result.failure.__cause__, RuntimeError) and pipe.failures == [result.failure]
