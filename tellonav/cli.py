@@ -27,6 +27,7 @@ SUBCOMMAND_MODULES = (
     "tellonav.router",
     "tellonav.demo",
     "tellonav.tools.eval_cli",
+    "tellonav.tools.report_cli",
     "tellonav.tools.markers_cli",
     "tellonav.tools.calibrate_cli",
 )
@@ -45,6 +46,7 @@ COMMAND_MODULES = {
     "router": ("tellonav.router",),
     "demo": ("tellonav.demo",),
     "eval": ("tellonav.tools.eval_cli",),
+    "report": ("tellonav.tools.report_cli",),
     "markers": ("tellonav.tools.markers_cli",),
     "calibrate": ("tellonav.tools.calibrate_cli",),
 }
