@@ -30,6 +30,7 @@ from control.controller import (
     ControlInputs,
     Controller,
     ControlOutput,
+    ControlStatus,
     FlightSummary,
     HealthInput,
     OperatorKey,
@@ -43,6 +44,7 @@ from slam import wire
 from slam.types import MapEstimate
 from tellonav.bus import DEFAULT_ENDPOINT, BusConfig, open_session, topic
 from tellonav.errors import DecodeError, TellonavError
+from tellonav.log import topics
 from tellonav.messages import TelloState
 from tellonav.tello.udp import resolve_local_ip
 
@@ -166,6 +168,7 @@ class NodeConfig:
     bus: BusConfig = field(default_factory=lambda: BusConfig(connect=(DEFAULT_ENDPOINT,)))
     log_path: Path | None = None
     wait_for_slam_s: float = 30.0
+    foxglove_port: int | None = None  # serve the log's channels live on 127.0.0.1 (tellonav/live.py)
 
 
 class ControlNode:
@@ -209,8 +212,18 @@ class ControlNode:
             c.log_path.parent.mkdir(parents=True, exist_ok=True)
             flight_log = FlightLogWriter.open(c.log_path)
             flight_log.write_metadata("control", {"drone": c.drone_ip, "name": c.name})
+        from tellonav.live import null_writer, serve_live
+        from tellonav.log.handler import logging_to
+
+        live = c.foxglove_port is not None
+        if flight_log is None and live:
+            flight_log = null_writer()  # the live view mirrors a writer that keeps nothing
         try:
-            with open_session(c.bus) as session:
+            with (
+                serve_live(flight_log, live, c.foxglove_port or 0, "control"),
+                logging_to(flight_log),
+                open_session(c.bus) as session,
+            ):
                 return self._run(session, flight_log)
         finally:
             if flight_log is not None:
@@ -333,6 +346,7 @@ class ControlNode:
                 flight_log.write_json("/control/status", now, status, "tellonav.control", {"type": "object"})
                 if out.status.world_T_body is not None:
                     flight_log.write_pose("/control/world_T_body", now, "world", out.status.world_T_body)
+                log_target(flight_log, now, out.status, map_)
             if self.operator is not None:
                 self.operator.show(out)
             if out.finished and not pending:
@@ -343,6 +357,18 @@ class ControlNode:
                         "/control/summary", now, _summary_dict(summary), "tellonav.control_summary", {"type": "object"}
                     )
                 return summary
+
+
+def log_target(flight_log: Any, stamp_ns: int, status: ControlStatus, map_: MapEstimate | None) -> None:
+    """``/control/target``, the target marker's ``world_T_marker`` (PoseInFrame, frame world) from the map
+    the controller flies on, and ``/control/error``, while there is an error to a mapped target."""
+    error = control_wire.error_dict(status)
+    if error is None or map_ is None or status.target_id not in map_.ids:
+        return
+    flight_log.write_pose(topics.CONTROL_TARGET, stamp_ns, "world", map_.marker(status.target_id).world_T_marker)
+    flight_log.write_json(
+        topics.CONTROL_ERROR, stamp_ns, error, topics.CONTROL_ERROR_SCHEMA_NAME, topics.CONTROL_ERROR_JSON_SCHEMA
+    )
 
 
 def _summary_dict(s: FlightSummary) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from tellonav import jsonwire
 from tellonav.jsonwire import dump, finite, pose_json
 
 VERSION = 1
-__all__ = ["VERSION", "dump", "event_dict", "load", "status_dict"]
+__all__ = ["VERSION", "dump", "error_dict", "event_dict", "load", "status_dict"]
 
 
 def status_dict(drone: str, s: ControlStatus) -> dict[str, Any]:
@@ -45,6 +45,16 @@ def status_dict(drone: str, s: ControlStatus) -> dict[str, Any]:
         "world_T_body": None if s.world_T_body is None else pose_json(s.world_T_body),
         "visited": [int(i) for i in s.visited],
     }
+
+
+def error_dict(s: ControlStatus) -> dict[str, Any] | None:
+    """The error alone, for the flight log's ``/control/error`` (``tellonav.ControlError``, with a JSON
+    schema so Foxglove's Plot panel offers its fields); None while there is no target to err from."""
+    if s.error is None:
+        return None
+    x, y, z, yaw = (float(v) for v in s.error)
+    return {"stamp_ns": int(s.stamp_ns), "target_id": int(s.target_id), "x_m": x, "y_m": y, "z_m": z,
+            "yaw_deg": yaw, "mode": s.mode}  # fmt: skip
 
 
 def event_dict(drone: str, e: ControlEvent) -> dict[str, Any]:

@@ -27,6 +27,7 @@ import numpy as np
 from tellonav.bus import DEFAULT_ENDPOINT, topic
 from tellonav.cliargs import (
     add_camera_argument,
+    add_command,
     add_endpoint_arguments,
     add_seed_argument,
     bus_config_from_args,
@@ -36,19 +37,19 @@ from tellonav.cliargs import (
     ipv4,
 )
 from tellonav.errors import ConfigError, TellonavError
+from tellonav.live import add_foxglove_arguments, child_foxglove_arguments
 from tellonav.procs import Child
 from tellonav.sim import limits
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "fly",
-        help="fly a course with the simulator, the SLAM service and the controller as three processes",
-        description="Start the simulated Tello (or use --drone), the SLAM service and the controller, fly the "
-        "course, land, and print the controller's summary and the trajectory error against the truth.",
-    )
+    p = add_command(
+        subparsers, "fly", run,
+        "fly a course with the simulator, the SLAM service and the controller as three processes",
+        "Start the simulated Tello (or use --drone), the SLAM service and the controller, fly the course, land, "
+        "and print the controller's summary and the trajectory error against the truth.",
+    )  # fmt: skip
     add_fly_arguments(p)
-    p.set_defaults(func=run)
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:
@@ -79,6 +80,7 @@ def add_fly_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-dir", metavar="DIR", help="where the logs go (default logs/fly-<time>-<name>)")
     p.add_argument("--timeout-s", type=finite_float(0, 86400, "s", lo_open=True), default=600.0,
                    help="land and give up after this long, (0, 86400] s")
+    add_foxglove_arguments(p)  # the slam service's view on PORT, the controller's on PORT+1
 
 
 @dataclass(frozen=True)
@@ -180,10 +182,12 @@ def run(args: argparse.Namespace) -> int:
     slam_args = ["slam", "--drone", drone, "--name", args.name, "--camera", args.camera]
     slam_args += ["--log", str(log_dir / "slam.mcap"), *endpoints]
     slam_args += ["--floor"] if floor else []
+    slam_args += child_foxglove_arguments(args, 0)
     control_args = ["control", "--drone", drone, "--name", args.name, "--course", args.course]
     control_args += ["--camera", args.camera, *_each("--connect", bus.connect or bus.listen)]
     control_args += ["--log", str(log_dir / "control.mcap")]
     control_args += ["--no-prediction"] if args.no_prediction else []
+    control_args += child_foxglove_arguments(args, 1)
     try:
         if args.drone is None:
             sim = Child("sim", sim_args, echo=lambda line: print(f"[sim]  {line}", flush=True))

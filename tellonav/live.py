@@ -98,6 +98,17 @@ def add_foxglove_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def child_foxglove_arguments(args: argparse.Namespace, offset: int) -> list[str]:
+    """``--foxglove --foxglove-port PORT+offset`` for a child process (``fly``: slam on PORT, control on
+    PORT+1, one server each), or nothing without ``--foxglove``; any free port stays 0."""
+    if not args.foxglove:
+        return []
+    port_ = args.foxglove_port + offset if args.foxglove_port else 0
+    if port_ > 65535:
+        raise ConfigError(f"--foxglove-port {args.foxglove_port}: the controller's view needs PORT+{offset} too")
+    return ["--foxglove", "--foxglove-port", str(port_)]
+
+
 def null_writer() -> FlightLogWriter:
     """A flight log writer that keeps nothing (no compression): what ``--foxglove --no-log`` mirrors from."""
     from mcap.writer import CompressionType

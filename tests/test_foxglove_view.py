@@ -14,6 +14,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import REPO, free_tcp_port
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -142,6 +143,86 @@ def test_live_view_serves_the_pose_over_foxglove_websocket(tmp_path):
         # the drone is in front of the wall markers, about 2 m back from them along -y (walls.yaml)
         assert -2.4 < pose.pose.position.y < -1.6
         assert proc.wait(60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_the_controller_logs_its_target_marker_and_its_error(tmp_path):
+    from control.controller import ControlStatus, Phase
+    from control.law import Sticks
+    from control.node import log_target
+    from slam.types import MapEstimate, MarkerEstimate
+    from tellonav.geometry import Transform
+
+    world_T_marker = Transform.from_rpy(0.0, 0.0, 0.5, [0.6, 0.2, 0.0])
+    mapped = MapEstimate(1, "DICT_7X7_100", (MarkerEstimate(39, 0.0957, world_T_marker, np.eye(6)),))
+
+    def status(target_id: int, error: tuple[float, float, float, float] | None) -> ControlStatus:
+        return ControlStatus(
+            5, Phase.FLYING, True, "track", target_id, error, Sticks(), 0.04, 1.5, 0.6, 0.35, "", None, ()
+        )
+
+    out = tmp_path / "control.mcap"
+    with FlightLogWriter.open(out) as flight_log:
+        log_target(flight_log, 10, status(39, (0.1, -0.02, 0.3, -4.0)), mapped)
+        log_target(flight_log, 11, status(39, None), mapped)  # no error (hovering): nothing
+        log_target(flight_log, 12, status(40, (0.1, 0.0, 0.0, 0.0)), mapped)  # a target not in the map
+        log_target(flight_log, 13, status(39, (0.0, 0.0, 0.0, 1.0)), None)  # no map yet
+    msgs = _messages(out)
+    assert [(t, s) for t, s, _ in msgs] == [
+        (topics.CONTROL_TARGET, "foxglove.PoseInFrame"),
+        (topics.CONTROL_ERROR, topics.CONTROL_ERROR_SCHEMA_NAME),
+    ]
+    target = PoseInFrame.FromString(msgs[0][2])
+    assert target.frame_id == "world" and (target.pose.position.x, target.pose.position.y) == (0.6, 0.2)
+    error = json.loads(msgs[1][2])
+    assert error == {"stamp_ns": 5, "target_id": 39, "x_m": 0.1, "y_m": -0.02, "z_m": 0.3, "yaw_deg": -4.0,
+                     "mode": "track"}  # fmt: skip
+    with out.open("rb") as f:
+        schema = next(s for s, c, _ in make_reader(f).iter_messages() if c.topic == topics.CONTROL_ERROR)
+    assert set(json.loads(schema.data)["required"]) == set(error)
+
+
+def test_fly_gives_the_slam_service_port_and_the_controller_the_next():
+    import argparse
+
+    from tellonav.errors import ConfigError
+    from tellonav.live import child_foxglove_arguments
+
+    def args(on: bool, port: int) -> argparse.Namespace:
+        return argparse.Namespace(foxglove=on, foxglove_port=port)
+
+    assert child_foxglove_arguments(args(False, 8765), 1) == []
+    assert child_foxglove_arguments(args(True, 8765), 0) == ["--foxglove", "--foxglove-port", "8765"]
+    assert child_foxglove_arguments(args(True, 8765), 1) == ["--foxglove", "--foxglove-port", "8766"]
+    assert child_foxglove_arguments(args(True, 0), 1) == ["--foxglove", "--foxglove-port", "0"]  # any free port
+    with pytest.raises(ConfigError, match="65535"):
+        child_foxglove_arguments(args(True, 65535), 1)
+
+
+@pytest.mark.process
+def test_the_controller_serves_its_view_and_a_busy_port_is_one_error_line(tmp_path):
+    ws_client = pytest.importorskip("websockets.sync.client")
+    port = free_tcp_port()
+    control = [sys.executable, "-m", "tellonav.cli", "control", "--drone", "127.0.0.1", "--name", "fox",
+               "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-log", "--wait-s", "3",
+               "--foxglove", "--foxglove-port", str(port)]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(control, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        while line and "Foxglove live view" not in line:
+            line = proc.stderr.readline()
+        assert f"ws://127.0.0.1:{port}" in line
+        with ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+            assert _recv_json(ws, "serverInfo", 5)["name"] == "tellonav control"
+            # a second server on the same port: refused with one line, before anything else starts
+            again = subprocess.run(control, cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+        assert again.returncode == 1 and f"--foxglove-port {port}" in again.stderr.splitlines()[-1]
+        assert proc.wait(30) == 1  # no SLAM service within 3 s
+        assert "no SLAM service" in proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
