@@ -6,6 +6,9 @@ the camera wobbling 1.2-1.6 m above it looking down so that 5 to 8 markers are i
 the SAME frames: detection with the default config (edge refinement on), detection
 without edge refinement, the edge refinement alone, MarkerSlam.update, and detection + update.
 It also reports the corner accuracy against the renders' geometric truth.
+Then the live service's schedule on the same renders arriving at 30 fps (newest frame only): frame ->
+pose with the pose published after the whole step, and after localisation with the map's update
+following it (issue 11), and the frames skipped.
 Part 2 runs the estimator alone on seeded projections of a long flight looping over the thesis course 1
 (update cost growth). Usage: .venv/bin/python benchmarks/bench_slam_speed.py [frames_part1] [frames_part2]
 Wall-clock times: on a loaded machine they grow; run it on an idle one.
@@ -24,6 +27,8 @@ import numpy as np
 
 from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners, refine_corners_by_edges_batch
 from slam.estimator import EstimatorConfig, MarkerSlam
+from slam.inputs import InputFrame
+from slam.pipeline import SlamPipeline
 from slam.synthetic import look_at, look_at_path, visible_corners
 from tellonav.camera import load_camera
 from tellonav.course import CourseMarker, load_course
@@ -138,6 +143,48 @@ def part1(n_frames: int) -> None:
             refine_corners_by_edges_batch(gray, batch, cam)
             ts.append(time.perf_counter() - t)
         print(f"edge refinement of {n} markers: {stats(np.array(ts) * 1e3)}")
+    for split in (False, True):
+        live_schedule(cam, course, [img for img, _ in frames], split)
+
+
+def live_schedule(cam, course, images: list[np.ndarray], split: bool, fps: float = 30.0) -> None:
+    """The live service's frame -> pose latency on the same renders, arriving at ``fps`` on a virtual
+    clock: the service takes the newest frame that has arrived when it is free (the ones before it are
+    skipped) and spends the measured time on it. ``split``: the pose is published after detection and
+    ``SlamPipeline.localise``, the map's update (iSAM2, the map's marginals) follows it (issue 11);
+    otherwise after the whole ``step`` with the new map, as the service did before. Not included: H.264
+    decoding (another thread), zenoh, the flight log."""
+    pipeline = SlamPipeline(cam, DetectorConfig(), EstimatorConfig(floor=True, origin_id=course.origin_id))
+    period = 1.0 / fps
+    free_at, i, skipped = 0.0, 0, 0
+    latency, after_pose = [], []
+    while i < len(images):
+        arrival = i * period
+        if free_at > arrival:  # busy when it came: the newest frame by then is the one taken
+            newest = min(len(images) - 1, int(free_at / period))
+            skipped += newest - i
+            i, arrival = newest, newest * period
+        start = max(free_at, arrival)
+        item = InputFrame(round(arrival * 1e9), image=images[i])
+        t = time.perf_counter()
+        if split:
+            pipeline.localise(item)
+            pose_s = time.perf_counter() - t
+            pipeline.update_map()
+        else:
+            pipeline.step(item)
+            pose_s = time.perf_counter() - t
+        busy_s = time.perf_counter() - t
+        latency.append(start - arrival + pose_s)
+        after_pose.append(busy_s - pose_s)
+        free_at = start + busy_s
+        i += 1
+    ms = np.array(latency) * 1e3
+    what = "pose after localise, map update after it" if split else "pose after the whole step (before issue 11)"
+    print(
+        f"live schedule at {fps:.0f} fps, {what}: frame -> pose {stats(ms)}, {skipped} of {len(images)} frames "
+        f"skipped; after the pose: {stats(np.array(after_pose) * 1e3)}"
+    )
 
 
 def part2(n_frames: int) -> None:
