@@ -477,6 +477,15 @@ class VideoReceiver:
             self._packets += 1
             units = self._reassembler.feed(payload, stamp_ns)
         for unit in units:
+            # the decoder first: the picture's latency must not include the flight log's write (which
+            # closes and compresses a chunk about once a second)
+            with self._lock:
+                if len(self._queue) >= self._queue_size:
+                    self._queue.popleft()
+                    self._queue_dropped += 1
+                    self._gap_pending = True  # the decoder must not decode past a missing unit
+                self._queue.append(unit)
+                self._units_cv.notify()
             if self._observer is not None:
                 try:
                     self._observer.on_access_unit(unit)
@@ -486,13 +495,6 @@ class VideoReceiver:
                         self._frame_cv.notify_all()
                     if first:  # once: a broken observer fails on every unit
                         log.exception("video observer failed")
-            with self._lock:
-                if len(self._queue) >= self._queue_size:
-                    self._queue.popleft()
-                    self._queue_dropped += 1
-                    self._gap_pending = True  # the decoder must not decode past a missing unit
-                self._queue.append(unit)
-                self._units_cv.notify()
 
     def _decode_loop(self) -> None:
         while True:
