@@ -11,6 +11,7 @@ from tellonav.bus import DEFAULT_ENDPOINT, topic
 from tellonav.cliargs import (
     CONFIG_DIR,
     add_camera_argument,
+    add_command,
     add_endpoint_arguments,
     add_log_arguments,
     bus_config_from_args,
@@ -24,13 +25,13 @@ from tellonav.live import add_foxglove_arguments
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "control",
-        help="fly a marker course on the SLAM pose (the thesis's PID and target table), or by hand",
-        description="Receive the SLAM service's pose over zenoh and fly the drone from the origin marker to the "
-        "end marker with the thesis's PID and target table; take off, fly and land, then print a summary. "
-        "Exit 0 when the course was completed.",
-    )
+    p = add_command(
+        subparsers, "control", run,
+        "fly a marker course on the SLAM pose (the thesis's PID and target table), or by hand",
+        "Receive the SLAM service's pose over zenoh and fly the drone from the origin marker to the end marker "
+        "with the thesis's PID and target table; take off, fly and land, then print a summary. Exit 0 when the "
+        "course was completed.",
+    )  # fmt: skip
     p.add_argument(
         "--drone", type=ipv4(), default="192.168.10.1", help="drone IP (default 192.168.10.1, the real Tello)"
     )
@@ -74,7 +75,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="print the hand-offs the target table gives on --course's layout, and exit",
     )
-    p.set_defaults(func=run)
 
 
 def _load(args: argparse.Namespace):  # -> (ControlConfig, TargetTable, CameraModel, Course | None)

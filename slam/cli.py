@@ -23,7 +23,7 @@ from slam.export import FORMATS, aruco_builtin_name, aruco_dictionary_text, expo
 from slam.inputs import detect_ahead, image_files, input_kind, open_input
 from slam.mapfile import load_map, save_map, write_text_atomic
 from tellonav.camera import load_camera
-from tellonav.cliargs import add_camera_argument, finite_float
+from tellonav.cliargs import add_camera_argument, add_command, finite_float
 from tellonav.errors import ConfigError, InputError
 
 
@@ -36,12 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_build(sub: argparse._SubParsersAction) -> None:
-    b = sub.add_parser(
-        "build",
-        help="build a marker map and camera trajectory from a flight log, video, images or a detections CSV",
-        description="INPUT: a flight log (.mcap), a video (mp4, avi, mkv, mov, raw .h264), a folder of images "
-        "or one image, or a CSV of corner detections 'stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3' (stamps in s).",
-    )
+    b = add_command(
+        sub, "build", run_build,
+        "build a marker map and camera trajectory from a flight log, video, images or a detections CSV",
+        "INPUT: a flight log (.mcap), a video (mp4, avi, mkv, mov, raw .h264), a folder of images or one image, "
+        "or a CSV of corner detections 'stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3' (stamps in s).",
+    )  # fmt: skip
     b.add_argument("input", metavar="INPUT")
     add_camera_argument(b, "ROS camera_info or OpenCV YAML", required=True)
     add_marker_arguments(b)
@@ -51,15 +51,13 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--map", required=True, metavar="OUT.yaml", help="where to write the map")
     b.add_argument("--trajectory", metavar="OUT.tum", help="where to write world_T_cam per frame (TUM)")
     b.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-    b.set_defaults(func=run_build)
 
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    e = sub.add_parser("export", help="convert a tellonav map to ArUco, TagSLAM, fiducial_slam or JSON")
+    e = add_command(sub, "export", run_export, "convert a tellonav map to ArUco, TagSLAM, fiducial_slam or JSON")
     e.add_argument("map", metavar="MAP")
     e.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
     e.add_argument("--out", metavar="FILE", help="output file (default: standard output)")
-    e.set_defaults(func=run_export)
 
 
 # --- progress ---------------------------------------------------------------------------------------

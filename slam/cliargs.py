@@ -33,54 +33,32 @@ def marker_sizes_arg(text: str) -> dict[int, float]:
 def add_marker_arguments(p: argparse.ArgumentParser) -> None:
     """``--dictionary``, ``--marker-size``, ``--marker-sizes`` and ``--border-margin`` (the detector's
     border rule); :func:`check_marker_ids` checks the ids against the dictionary once parsed."""
-    defaults = DetectorConfig()
-    p.add_argument(
-        "--dictionary", default=defaults.dictionary, help=f"ArUco dictionary (default {defaults.dictionary})"
-    )
-    p.add_argument(
-        "--marker-size",
-        type=in_range(MARKER_SIZE),
-        default=defaults.marker_size_m,
-        metavar="M",
-        help=f"marker side, {MARKER_SIZE} (default {defaults.marker_size_m:g})",
-    )
-    p.add_argument(
-        "--marker-sizes", type=marker_sizes_arg, default={}, metavar="ID=M,...", help="per-id sizes, e.g. 3=0.15,7=0.2"
-    )
-    margin = defaults.border_fraction
-    p.add_argument(
-        "--border-margin",
-        type=in_range(BORDER_MARGIN),
-        default=margin,
-        metavar="FRACTION",
-        help=f"drop a marker with a corner within this fraction of the image's width/height from its edge, "
-        f"{BORDER_MARGIN} (default {margin:g}, the thesis's rule; 0 keeps them all, e.g. for a single photo)",
-    )
+    d = DetectorConfig()
+    p.add_argument("--dictionary", default=d.dictionary, help=f"ArUco dictionary (default {d.dictionary})")
+    p.add_argument("--marker-size", type=in_range(MARKER_SIZE), default=d.marker_size_m, metavar="M",
+                   help=f"marker side, {MARKER_SIZE} (default {d.marker_size_m:g})")
+    p.add_argument("--marker-sizes", type=marker_sizes_arg, default={}, metavar="ID=M,...",
+                   help="per-id sizes, e.g. 3=0.15,7=0.2")
+    p.add_argument("--border-margin", type=in_range(BORDER_MARGIN), default=d.border_fraction, metavar="FRACTION",
+                   help="drop a marker with a corner within this fraction of the image's width/height from its "
+                   f"edge, {BORDER_MARGIN} (default {d.border_fraction:g}, the thesis's rule; 0 keeps them all, "
+                   "e.g. for a single photo)")
 
 
 def detector_config_from_args(args: argparse.Namespace) -> DetectorConfig:
     """The :class:`DetectorConfig` :func:`add_marker_arguments`' options describe."""
-    return DetectorConfig(
-        dictionary=args.dictionary,
-        marker_size_m=args.marker_size,
-        sizes_m=args.marker_sizes,
-        border_fraction=args.border_margin,
-    )
+    return DetectorConfig(dictionary=args.dictionary, marker_size_m=args.marker_size, sizes_m=args.marker_sizes,
+                          border_fraction=args.border_margin)
 
 
 def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...], method: str, source: str) -> None:
     """``--origin``, ``--origin-mount``, ``--method`` (one of ``methods``, default ``method``), ``--floor``
     and ``--no-velocity`` (of ``source``'s state: "the logged", "the Tello's")."""
-    p.add_argument(
-        "--origin", type=int_range(0), default=1, metavar="ID", help="marker whose frame is the world (default 1)"
-    )
+    p.add_argument("--origin", type=int_range(0), default=1, metavar="ID",
+                   help="marker whose frame is the world (default 1)")
     p.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
-    p.add_argument(
-        "--method",
-        choices=methods,
-        default=method,
-        help="; ".join(f"{m}: {METHOD_HELP[m]}" for m in methods) + f" (default {method})",
-    )
+    p.add_argument("--method", choices=methods, default=method,
+                   help="; ".join(f"{m}: {METHOD_HELP[m]}" for m in methods) + f" (default {method})")
     p.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
     p.add_argument("--no-velocity", action="store_true", help=f"do not use {source} state's velocity as a motion model")
 

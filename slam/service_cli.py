@@ -17,6 +17,7 @@ from tellonav.bus import DEFAULT_ENDPOINT, open_session, topic
 from tellonav.camera import load_camera
 from tellonav.cliargs import (
     add_camera_argument,
+    add_command,
     add_duration_argument,
     add_endpoint_arguments,
     add_log_arguments,
@@ -30,12 +31,9 @@ from tellonav.tello.cli import add_link_arguments, link_config_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "slam",
-        help="live localisation service: pose and map over zenoh",
-        description="Localise the drone against ArUco markers with iSAM2 and publish over zenoh "
-        "(tellonav/<name>/pose, map, detections, state, health).",
-    )
+    p = add_command(subparsers, "slam", run, "live localisation service: pose and map over zenoh",
+                    "Localise the drone against ArUco markers with iSAM2 and publish over zenoh "
+                    "(tellonav/<name>/pose, map, detections, state, health).")  # fmt: skip
     # the source: --drone ADDR (with its ports) or --replay LOG
     source = p.add_mutually_exclusive_group(required=True)
     add_link_arguments(p, source=source)
@@ -62,7 +60,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="do not send rc 0 0 0 0 when the controller's liveliness disappears in flight",
     )
     add_foxglove_arguments(p)
-    p.set_defaults(func=run)
 
 
 def _pipeline(args: argparse.Namespace) -> SlamPipeline:

@@ -18,6 +18,7 @@ import argparse
 import datetime as dt
 import ipaddress
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
@@ -37,6 +38,20 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         text = " ".join(_ARGUMENT.sub(r"\1: ", message).split())
         self.exit(2, f"{self.prog}: error: {text} (see `{self.prog} -h`)\n")
+
+
+def add_command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    run: Callable[[argparse.Namespace], int],
+    help: str,
+    description: str | None = None,
+) -> argparse.ArgumentParser:
+    """The parser of the command ``name``, which ``run`` carries out (its ``func``): ``help`` is its line in
+    the list of commands, ``description`` (if any) the head of its own ``-h``."""
+    p: argparse.ArgumentParser = subparsers.add_parser(name, help=help, description=description)
+    p.set_defaults(func=run)
+    return p
 
 
 class _Number:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tellonav.cliargs import default_log_dir
+from tellonav.cliargs import add_command, default_log_dir
 from tellonav.course import Course, load_course
 from tellonav.procs import REPO
 
@@ -21,12 +21,10 @@ from tellonav.procs import REPO
 def register(subparsers: argparse._SubParsersAction) -> None:
     from tellonav.fly import add_fly_arguments
 
-    p = subparsers.add_parser(
-        "demo",
-        help="fly thesis course 2 on the simulator with live SLAM and the controller (what `make demo` runs)",
-    )
+    p = add_command(subparsers, "demo", run,
+                    "fly thesis course 2 on the simulator with live SLAM and the controller (what `make demo` runs)")
     add_fly_arguments(p)
-    p.set_defaults(course=str(REPO / "config/courses/thesis2.yaml"), func=run)
+    p.set_defaults(course=str(REPO / "config/courses/thesis2.yaml"))
     for action in p._actions:
         if action.dest == "course":
             action.required = False

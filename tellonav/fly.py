@@ -27,6 +27,7 @@ import numpy as np
 from tellonav.bus import DEFAULT_ENDPOINT, topic
 from tellonav.cliargs import (
     add_camera_argument,
+    add_command,
     add_endpoint_arguments,
     add_seed_argument,
     bus_config_from_args,
@@ -42,14 +43,13 @@ from tellonav.sim import limits
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "fly",
-        help="fly a course with the simulator, the SLAM service and the controller as three processes",
-        description="Start the simulated Tello (or use --drone), the SLAM service and the controller, fly the "
-        "course, land, and print the controller's summary and the trajectory error against the truth.",
-    )
+    p = add_command(
+        subparsers, "fly", run,
+        "fly a course with the simulator, the SLAM service and the controller as three processes",
+        "Start the simulated Tello (or use --drone), the SLAM service and the controller, fly the course, land, "
+        "and print the controller's summary and the trajectory error against the truth.",
+    )  # fmt: skip
     add_fly_arguments(p)
-    p.set_defaults(func=run)
 
 
 def add_fly_arguments(p: argparse.ArgumentParser) -> None:

@@ -13,22 +13,18 @@ import threading
 import types
 
 from tellonav.bus import DEFAULT_ENDPOINT, open_session
-from tellonav.cliargs import add_endpoint_arguments, bus_config_from_args
+from tellonav.cliargs import add_command, add_endpoint_arguments, bus_config_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "router",
-        help="a zenoh router joining several drones' SLAM services and controllers",
-        description="Route zenoh traffic between processes that --connect to it (several drones, several "
-        "machines). Runs until Ctrl-C.",
-    )
+    p = add_command(subparsers, "router", run, "a zenoh router joining several drones' SLAM services and controllers",
+                    "Route zenoh traffic between processes that --connect to it (several drones, several machines). "
+                    "Runs until Ctrl-C.")  # fmt: skip
     add_endpoint_arguments(
         p,
         listen=f"where to listen (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 to join other machines)",
         connect="another router to join",
     )
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

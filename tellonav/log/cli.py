@@ -13,6 +13,7 @@ import time
 import types
 from pathlib import Path
 
+from tellonav.cliargs import add_command
 from tellonav.errors import LogError
 from tellonav.log.reader import open_log
 from tellonav.log.recovery import Recovery, recover_log
@@ -20,47 +21,38 @@ from tellonav.log.summary import RECOVERY_NOTE_KEY, Bound, Damage, LogSummary
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    log = subparsers.add_parser(
-        "log",
-        help="inspect and repair flight logs (MCAP)",
-        description="Inspect (`info`) and repair (`recover`) MCAP flight logs.",
-    )
+    log = add_command(subparsers, "log", lambda args: _usage(log), "inspect and repair flight logs (MCAP)",
+                      "Inspect (`info`) and repair (`recover`) MCAP flight logs.")  # fmt: skip
     log_sub = log.add_subparsers(dest="log_command", metavar="SUBCOMMAND")
-    log.set_defaults(func=lambda args: _usage(log))
 
-    info = log_sub.add_parser(
-        "info",
-        help="channels, message counts, duration, and whether the log was closed cleanly or is damaged",
-        description="Print a flight log's channels, message counts and time span, and whether its writer "
-        "closed it cleanly (a log left by a killed recorder is read up to its last complete chunk). Every "
-        "chunk's CRC is checked (and the data-section CRC where there is one): a log that fails is reported "
-        "damaged, with what its damaged chunks lost.",
-    )
+    info = add_command(
+        log_sub, "info", run_info,
+        "channels, message counts, duration, and whether the log was closed cleanly or is damaged",
+        "Print a flight log's channels, message counts and time span, and whether its writer closed it cleanly "
+        "(a log left by a killed recorder is read up to its last complete chunk). Every chunk's CRC is checked "
+        "(and the data-section CRC where there is one): a log that fails is reported damaged, with what its "
+        "damaged chunks lost.",
+    )  # fmt: skip
     info.add_argument("log", help="the .mcap file")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
-    info.set_defaults(func=run_info)
 
-    rec = log_sub.add_parser(
-        "recover",
-        help="rewrite a killed or damaged log into a valid, closed one",
-        description="Copy every message of the chunks of LOG that pass their checks (and its metadata and "
-        "attachments) into a new, cleanly closed MCAP file, skipping damaged chunks (bad CRC, cut short, "
-        "undecompressible, garbage) and saying how many messages and seconds of log time they lost.",
-    )
+    rec = add_command(
+        log_sub, "recover", run_recover, "rewrite a killed or damaged log into a valid, closed one",
+        "Copy every message of the chunks of LOG that pass their checks (and its metadata and attachments) "
+        "into a new, cleanly closed MCAP file, skipping damaged chunks (bad CRC, cut short, undecompressible, "
+        "garbage) and saying how many messages and seconds of log time they lost.",
+    )  # fmt: skip
     rec.add_argument("log", help="the damaged .mcap file")
     rec.add_argument("--out", required=True, help="where to write the recovered log (must differ from LOG)")
     rec.add_argument("--force", action="store_true", help="replace --out if it exists")
-    rec.set_defaults(func=run_recover)
 
-    record = subparsers.add_parser(
-        "record",
-        help="record a live Tello's commands, state and video into a flight log (no flying)",
-        description="Connect to a Tello (or the simulator), turn its video on and record everything the "
-        "link carries until Ctrl-C or --duration. It sends only `command` and `streamon`: fly with "
-        "something else.",
-    )
+    record = add_command(
+        subparsers, "record", run_record,
+        "record a live Tello's commands, state and video into a flight log (no flying)",
+        "Connect to a Tello (or the simulator), turn its video on and record everything the link carries until "
+        "Ctrl-C or --duration. It sends only `command` and `streamon`: fly with something else.",
+    )  # fmt: skip
     _add_record_arguments(record)
-    record.set_defaults(func=run_record)
 
 
 def _usage(parser: argparse.ArgumentParser) -> int:

@@ -14,7 +14,7 @@ import types
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from tellonav.cliargs import add_camera_argument, add_seed_argument, in_range, ipv4, port
+from tellonav.cliargs import add_camera_argument, add_command, add_seed_argument, in_range, ipv4, port
 from tellonav.errors import ConfigError
 from tellonav.messages import GroundTruth, LinkObserver
 from tellonav.sim import limits
@@ -28,28 +28,22 @@ if TYPE_CHECKING:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """``tellonav sim`` (serving) and its subcommands, all of them registered here."""
     sim_sub = _add_serve(subparsers)
-    record = sim_sub.add_parser(
-        "record",
-        help="fly a scripted path in the simulator straight into a flight log (no sockets)",
-        description="Fly WAYPOINTS over COURSE with the simulated Tello's physics and protocol, render and "
-        "encode every 30 fps frame, and write video, state (simulator-formatted, driver-parsed), commands "
-        "and ground truth with simulated stamps. Reproducible for a --seed; faster than real time. "
-        "The waypoint format is documented in tellonav/sim/flightplan.py.",
-    )
+    record = add_command(
+        sim_sub, "record", run_record, "fly a scripted path in the simulator straight into a flight log (no sockets)",
+        "Fly WAYPOINTS over COURSE with the simulated Tello's physics and protocol, render and encode every "
+        "30 fps frame, and write video, state (simulator-formatted, driver-parsed), commands and ground truth "
+        "with simulated stamps. Reproducible for a --seed; faster than real time. The waypoint format is "
+        "documented in tellonav/sim/flightplan.py.",
+    )  # fmt: skip
     add_record_arguments(record)
-    record.set_defaults(func=run_record)
 
 
 def _add_serve(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
     """``tellonav sim`` itself, which serves; returns the subparsers of its subcommands."""
-    p = subparsers.add_parser(
-        "sim",
-        help="serve a simulated Tello (real UDP protocol) on loopback",
-        description="Serve a simulated Tello on a loopback address until Ctrl-C. Without a subcommand it "
-        "serves; `tellonav sim SUBCOMMAND -h` for the others.",
-    )
+    p = add_command(subparsers, "sim", run_sim, "serve a simulated Tello (real UDP protocol) on loopback",
+                    "Serve a simulated Tello on a loopback address until Ctrl-C. Without a subcommand it serves; "
+                    "`tellonav sim SUBCOMMAND -h` for the others.")  # fmt: skip
     add_sim_arguments(p)
-    p.set_defaults(func=run_sim)
     return p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
 

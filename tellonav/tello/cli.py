@@ -5,20 +5,16 @@ from __future__ import annotations
 import argparse
 import math
 
-from tellonav.cliargs import finite_float, ipv4, port
+from tellonav.cliargs import add_command, finite_float, ipv4, port
 from tellonav.tello.link import Tello, TelloConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "status",
-        help="connect to a Tello and print its battery, state and SDK version",
-        description="Connect to a Tello (real or simulated), print battery, state and SDK, and exit.",
-    )
+    p = add_command(subparsers, "status", run_status, "connect to a Tello and print its battery, state and SDK version",
+                    "Connect to a Tello (real or simulated), print battery, state and SDK, and exit.")  # fmt: skip
     add_link_arguments(p)
     p.add_argument("--timeout", type=finite_float(0, 60, "s", lo_open=True), default=TelloConfig().query_timeout_s,
                    help="per-attempt reply timeout, (0, 60] s")
-    p.set_defaults(func=run_status)
 
 
 def add_link_arguments(p: argparse.ArgumentParser, source: argparse._ActionsContainer | None = None) -> None:
