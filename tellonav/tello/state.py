@@ -70,7 +70,7 @@ from tellonav.tello.protocol import (
     TEMP_C_MIN,
     VELOCITY_DMPS_MAX,
 )
-from tellonav.tello.udp import bind_udp
+from tellonav.tello.udp import bind_udp, datagrams, wait_newer
 
 log = logging.getLogger(__name__)
 
@@ -319,15 +319,9 @@ class StateReceiver:
 
     def wait_state(self, timeout_s: float, after_stamp_ns: int = -1) -> TelloState | None:
         """Block until a state newer than ``after_stamp_ns`` arrives; None on timeout."""
-        deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self._latest is None or self._latest.stamp_ns <= after_stamp_ns:
-                self._raise_if_failed()
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(min(left, 0.1))
-            return self._latest
+            return wait_newer(self._cond, lambda: self._latest, lambda s: s.stamp_ns > after_stamp_ns, timeout_s,
+                              self._raise_if_failed)
 
     def stats(self) -> StateStats:
         with self._lock:
@@ -352,22 +346,18 @@ class StateReceiver:
     def _run(self) -> None:
         # Only the socket ends this loop (its failure is kept for check()); whatever one packet does to
         # the parser is counted and logged in _handle, and the next packet is read.
-        while not self._stop.is_set():
-            try:
-                raw, addr = self._sock.recvfrom(4096)
-            except TimeoutError:
-                continue
-            except OSError as e:
-                if not self._stop.is_set():  # closing the socket while receiving is the normal way out
-                    log.error("state receiver stopped: %r", e)
-                    with self._lock:
-                        self._error = e
-                        self._cond.notify_all()
-                return
-            try:
-                self._handle(raw, addr[0], self._clock())
-            except Exception as e:  # a bug outside the parser: the same treatment as one inside it
-                self._count_unexpected(raw, e)
+        try:
+            for raw, addr in datagrams(self._sock, self._stop, 4096):
+                try:
+                    self._handle(raw, addr[0], self._clock())
+                except Exception as e:  # a bug outside the parser: the same treatment as one inside it
+                    self._count_unexpected(raw, e)
+        except OSError as e:
+            if not self._stop.is_set():  # closing the socket while receiving is the normal way out
+                log.error("state receiver stopped: %r", e)
+                with self._lock:
+                    self._error = e
+                    self._cond.notify_all()
 
     def _handle(self, raw: bytes, sender_ip: str, stamp_ns: int) -> None:
         if self._drone_ip is not None and sender_ip != self._drone_ip:

@@ -1,13 +1,18 @@
-"""Small UDP helpers shared by the driver's sockets (the edge layer)."""
+"""Small UDP helpers shared by the driver's sockets and receive threads (the edge layer)."""
 
 from __future__ import annotations
 
 import ipaddress
 import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import TypeVar
 
 from tellonav.errors import ConfigError
 
 AUTO = "auto"
+T = TypeVar("T")
 
 
 def parse_ipv4(text: str, what: str) -> str:
@@ -35,6 +40,33 @@ def resolve_local_ip(local_ip: str, drone_ip: str) -> str:
             return str(probe.getsockname()[0])
         except OSError as e:
             raise ConfigError(f"no route to the drone at {drone}: {e.strerror or e} (join the Tello's Wi-Fi)") from e
+
+
+def datagrams(sock: socket.socket, stop: threading.Event, size: int) -> Iterator[tuple[bytes, tuple[str, int]]]:
+    """Each (datagram, sender) ``sock`` receives until ``stop`` is set: the socket's timeout only lets the
+    loop look at ``stop`` again. An OSError (the socket failed or was closed) leaves to the caller."""
+    while not stop.is_set():
+        try:
+            data, addr = sock.recvfrom(size)
+        except TimeoutError:
+            continue
+        yield data, addr
+
+
+def wait_newer(
+    cond: threading.Condition, latest: Callable[[], T | None], newer: Callable[[T], bool], timeout_s: float,
+    check: Callable[[], None], poll_s: float = 0.1,
+) -> T | None:
+    """With ``cond`` held: ``latest()`` once it is ``newer`` (a receive thread notifies ``cond``), or None
+    after ``timeout_s``; ``check()`` (which raises the thread's failure) runs at least every ``poll_s``."""
+    deadline = time.monotonic() + timeout_s
+    while (value := latest()) is None or not newer(value):
+        check()
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return None
+        cond.wait(min(left, poll_s))
+    return value
 
 
 def bind_udp(local_addr: tuple[str, int], what: str) -> socket.socket:
