@@ -18,12 +18,12 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Any, BinaryIO
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
+from tellonav.closing import Closing
 from tellonav.errors import LogError
 from tellonav.h264 import is_keyframe
 from tellonav.log.damage import Survey, survey
@@ -81,7 +81,7 @@ def _log_bytes(stream: BinaryIO) -> Buffer:
     return stream.read()
 
 
-class FlightLogReader:
+class FlightLogReader(Closing):
     """Reads one flight log from ``stream``, a binary file object (see :func:`_log_bytes`); ``name`` is
     what messages call it (default: the stream's ``name``). Like mcap's readers it leaves the stream open
     unless ``owns_stream`` (as :func:`open_log` does). Use as a context manager (or call :meth:`close`)."""
@@ -104,14 +104,6 @@ class FlightLogReader:
         except BaseException:
             self.close()
             raise
-
-    def __enter__(self) -> FlightLogReader:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
     def close(self) -> None:
         if isinstance(self._buf, mmap.mmap):

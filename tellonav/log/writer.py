@@ -31,6 +31,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from tellonav.closing import Closing
 from tellonav.errors import LogError
 from tellonav.geometry import Transform
 from tellonav.log import topics
@@ -116,7 +117,7 @@ class _Channel:
     schema_name: str
 
 
-class FlightLogWriter(LinkObserver):
+class FlightLogWriter(LinkObserver, Closing):
     """Writes one MCAP flight log to ``stream`` (which it does not close unless opened by :meth:`open`).
 
     Thread-safe: one lock serialises every write, so the driver's threads may call the ``on_*``
@@ -183,14 +184,6 @@ class FlightLogWriter(LinkObserver):
         return writer
 
     # ----------------------------------------------------------------- context / lifecycle
-
-    def __enter__(self) -> FlightLogWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
     @property
     def closed(self) -> bool:

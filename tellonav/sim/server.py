@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tellonav.camera import CameraModel
+from tellonav.closing import Closing
 from tellonav.course import Course
 from tellonav.errors import ConfigError, WorkerFailed
 from tellonav.geometry import Transform
@@ -94,7 +95,7 @@ class SimConfig:
                 raise ConfigError(f"{name} must be a port number, got {getattr(self, name)}")
 
 
-class SimServer:
+class SimServer(Closing):
     """A simulated Tello serving UDP on ``config.address``. Starts on construction; use as a context."""
 
     def __init__(self, course: Course, camera: CameraModel, config: SimConfig | None = None,
@@ -142,12 +143,6 @@ class SimServer:
         return s
 
     # public -----------------------------------------------------------------------------------------
-    def __enter__(self) -> SimServer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def sim_time_ns(self) -> int:
         """The simulated clock, nanoseconds since the server started."""
         return round((time.monotonic_ns() - self._wall0_ns) * self.config.time_scale)

@@ -12,8 +12,8 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 
+from tellonav.closing import Closing
 from tellonav.errors import CommandRejected, ConfigError, TelloTimeout
 from tellonav.messages import LinkObserver, TelloState
 from tellonav.tello import protocol
@@ -62,7 +62,7 @@ class TelloConfig:
             raise ConfigError("TelloConfig: retries must be >= 0 and video_queue_size >= 1")
 
 
-class Tello:
+class Tello(Closing):
     """One Tello. Opening binds the sockets and starts the state and video receivers; ``connect()``
     enters SDK mode. Use as a context manager, or call ``close()``.
 
@@ -112,14 +112,6 @@ class Tello:
         self._closed = False
 
     # ---------------------------------------------------------------- lifecycle
-
-    def __enter__(self) -> Tello:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
     def close(self) -> None:
         """Stop the rc, state and video threads and close every socket. Idempotent."""
