@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -49,6 +49,7 @@ from tellonav.messages import TelloState
 from tellonav.tello.udp import resolve_local_ip
 
 log = logging.getLogger("tellonav.control")
+T = TypeVar("T")
 
 TICK_S = 0.05
 
@@ -78,17 +79,19 @@ class Inbox:
         self._seq = 0
         self.transit_ms: deque[float] = deque(maxlen=20000)  # publication -> receipt (same machine only)
 
-    def _bad(self, what: str, e: Exception) -> None:
-        with self._cond:
-            self.decode_errors += 1
-        log.warning("ignored a bad %s message: %s", what, e)
+    def _decode(self, what: str, decode: Callable[[bytes], T], sample: Any) -> T | None:
+        """The message ``sample`` carries, or None (counted and logged) when it is not a good ``what``."""
+        try:
+            return decode(sample.payload.to_bytes())
+        except DecodeError as e:
+            with self._cond:
+                self.decode_errors += 1
+            log.warning("ignored a bad %s message: %s", what, e)
+            return None
 
     def on_pose(self, sample: Any) -> None:
         now = self._clock()
-        try:
-            msg = wire.decode_pose(sample.payload.to_bytes())
-        except DecodeError as e:
-            self._bad("pose", e)
+        if (msg := self._decode("pose", wire.decode_pose, sample)) is None:
             return
         with self._cond:
             self._seq += 1
@@ -97,10 +100,7 @@ class Inbox:
             self._cond.notify_all()
 
     def on_map(self, sample: Any) -> None:
-        try:
-            m = wire.decode_map(sample.payload.to_bytes())
-        except DecodeError as e:
-            self._bad("map", e)
+        if (m := self._decode("map", wire.decode_map, sample)) is None:
             return
         with self._cond:
             if self.map is None or m.version >= self.map.version or not m.markers:
@@ -108,20 +108,14 @@ class Inbox:
 
     def on_state(self, sample: Any) -> None:
         now = self._clock()
-        try:
-            msg = wire.decode_state(sample.payload.to_bytes())
-        except DecodeError as e:
-            self._bad("state", e)
+        if (msg := self._decode("state", wire.decode_state, sample)) is None:
             return
         with self._cond:
             self.state = StateInput(msg.state, now)
             self._cond.notify_all()
 
     def on_health(self, sample: Any) -> None:
-        try:
-            h = wire.decode_health(sample.payload.to_bytes())
-        except DecodeError as e:
-            self._bad("health", e)
+        if (h := self._decode("health", wire.decode_health, sample)) is None:
             return
         with self._cond:
             self.health = HealthInput(h, self._clock())
@@ -134,24 +128,15 @@ class Inbox:
 
     def wait_pose(self, after_seq: int, timeout_s: float) -> bool:
         """Block until a pose newer than ``after_seq`` (True) or the timeout (False)."""
-        deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self.pose is None or self.pose.seq <= after_seq:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-            return True
+            return self._cond.wait_for(lambda: self.pose is not None and self.pose.seq > after_seq, timeout_s)
 
     def wait_state(self, timeout_s: float, after_ns: int) -> tuple[TelloState, int] | None:
         """The newest state received after ``after_ns`` (this clock) and its receive time."""
-        deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self.state is None or self.state.received_ns <= after_ns:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
+            if not self._cond.wait_for(lambda: self.state is not None and self.state.received_ns > after_ns, timeout_s):
+                return None
+            assert self.state is not None
             return self.state.state, self.state.received_ns
 
     def snapshot(self) -> tuple[PoseInput | None, MapEstimate | None, StateInput | None, HealthInput | None, bool]:
