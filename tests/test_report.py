@@ -238,6 +238,20 @@ def test_a_single_log_with_truth_given_as_a_file_and_no_video(flight, tmp_path) 
     _check_png(out / "errors.png", PNG_SIZES["errors.png"])
 
 
+@pytest.mark.slow
+def test_a_given_truth_that_does_not_overlap_the_log_is_one_clear_error(flight, tmp_path, capsys) -> None:
+    lines = (flight.dir / "truth.csv").read_text().splitlines()
+    shifted = [lines[0]] + [
+        ",".join([str(int(f[0]) + 10**12), str(int(f[1]) + 10**12), *f[2:]])
+        for f in (row.split(",") for row in lines[1:])
+    ]
+    (tmp_path / "late.csv").write_text("\n".join(shifted) + "\n")
+    args = ["report", str(flight.dir / "slam.mcap"), "--truth", str(tmp_path / "late.csv"), "--out", str(tmp_path)]
+    assert main([*args, "--no-video"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no estimate poses have a truth pose" in err, err
+
+
 def test_a_recorded_log_without_slam_draws_its_truth_and_runs_the_detector(tmp_path) -> None:
     """A log as the simulator's recorder writes it (video, /sim/ground_truth, the run record naming the
     course): no estimate, no map, no detections; the report draws the truth and the course's markers and

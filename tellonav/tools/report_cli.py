@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -132,11 +133,7 @@ def _truth(args: argparse.Namespace, inputs: Inputs, counts: dict[str, int]) -> 
         if getattr(args, o):
             raise ConfigError(f"--{o.replace('_', '-')}: only with a Motive CSV as --truth")
     if counts.get(SIM_TRUTH_TOPIC):
-        args.truth_topic = SIM_TRUTH_TOPIC
-        try:
-            return load(str(inputs.main), "truth", args)
-        finally:
-            args.truth_topic = None
+        return load(str(inputs.main), "truth", argparse.Namespace(**{**vars(args), "truth_topic": SIM_TRUTH_TOPIC}))
     if inputs.truth_csv is not None:
         return load(str(inputs.truth_csv), "truth", args)
     return None
@@ -205,17 +202,24 @@ def run(args: argparse.Namespace) -> int:
     if estimate is None and truth is None:
         raise InputError(f"{inputs.main}: no trajectory to report: no {SLAM_BODY_TOPIC}, no truth (give --truth)")
     ev = None
+    notes: list[str] = []
     if estimate is not None and truth is not None:
         from tellonav.tools.evaluation import evaluate
 
-        ev = evaluate(estimate.trajectory, truth.trajectory, config)
+        try:
+            ev = evaluate(estimate.trajectory, truth.trajectory, config)
+        except InputError as e:
+            if args.truth:  # asked for: an error; found beside the log: the rest of the report still stands
+                raise
+            notes.append(f"cannot compare with {truth.trajectory.source}: {e}")
+            print(f"tellonav report: {notes[-1]}", file=sys.stderr)
     est_traj = estimate.trajectory if estimate is not None else None
     truth_traj = truth.trajectory if truth is not None else None
     span = flight_span_ns(records, est_traj, truth_traj)
     assert span is not None  # a trajectory is there
     t0 = span[0]
     course = _course_of(metadata)
-    notes = list(records.notes)
+    notes += records.notes
     markers = records.markers
     markers_label = "markers (the SLAM's map)"
     if not markers and course is not None:
@@ -264,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
             ),
             "errors.png",
         )
-    elif estimate is not None:
+    elif estimate is not None and truth is None:
         notes.append("no truth (the log has no /sim/ground_truth; give --truth): no errors.png, no ATE")
     note = (
         None
@@ -412,8 +416,10 @@ def summary_markdown(s: dict[str, Any]) -> str:
         lines.append(f"- heading error: RMSE {h['rmse']:.2f}°, max {h['max']:.2f}°")
     elif s["truth"] is None:
         lines.append("- ATE: none (no truth to compare with: give --truth)")
-    else:
+    elif s["estimate_poses"] is None:
         lines.append("- ATE: none (no SLAM estimate, /slam/world_T_body, to compare with the truth)")
+    else:
+        lines.append("- ATE: none (the estimate and the truth could not be compared: see the notes)")
     if s["video"] is not None:
         v = s["video"]
         lines.append(
@@ -425,7 +431,7 @@ def summary_markdown(s: dict[str, Any]) -> str:
     lines += ["", "| marker | x (m) | y (m) | z (m) | σ x, y, z (mm) |", "|---|---|---|---|---|"]
     for k in s["markers"]:
         sigma = "–" if k["sigma_m"] is None else ", ".join(f"{1000 * v:.1f}" for v in k["sigma_m"])
-        x, y, z = k["position_m"]
+        x, y, z = (round(v, 3) + 0.0 for v in k["position_m"])  # + 0.0: no "-0.000"
         lines.append(f"| {k['id']} | {x:.3f} | {y:.3f} | {z:.3f} | {sigma} |")
     lines += ["", "Files: " + ", ".join(s["files"])]
     if s["notes"]:

@@ -28,6 +28,7 @@ BLACK = (0, 0, 0)
 GRID = (225, 225, 225)
 FAINT_PATH = (200, 200, 200)
 ESTIMATE = (2, 95, 217)  # #d95f02, as the figures
+SHADOW = (150, 190, 245)  # the path's shadow on the floor: a pale orange
 TRUTH = (60, 60, 60)
 TARGET = (200, 0, 200)
 MARK = (40, 200, 40)
@@ -49,6 +50,7 @@ class PanelView:
     centre_m: np.ndarray
     centre_px: tuple[float, float]
     px_per_m: float
+    floor_z_m: float = 0.0  # where the grid and the path's shadow lie
 
     @property
     def basis(self) -> tuple[np.ndarray, np.ndarray]:
@@ -92,8 +94,9 @@ def fit_view(
     right, up = probe.basis
     mid = (lo + hi) / 2  # the image point (in metres of the probe) at the centre of the free area
     centre_m = mid[0] * right - mid[1] * up
+    floor_z = float(min(0.0, pts[:, 2].min())) if len(pts) else 0.0
     return PanelView(
-        width, height, azimuth_rad, elevation_rad, centre_m, (width / 2, top_px + (height - top_px) / 2), scale
+        width, height, azimuth_rad, elevation_rad, centre_m, (width / 2, top_px + (height - top_px) / 2), scale, floor_z
     )
 
 
@@ -175,8 +178,7 @@ def panel_background(
     if truth_m is not None:
         pts.append(np.asarray(truth_m, dtype=np.float64).reshape(-1, 3))
     every = np.vstack([*pts, np.zeros((1, 3))])
-    floor_z = float(min(0.0, every[:, 2].min()))
-    _floor_grid(img, view, every.min(axis=0), every.max(axis=0), floor_z)
+    _floor_grid(img, view, every.min(axis=0), every.max(axis=0), view.floor_z_m)
     _axes_gizmo(img, view)
     if truth_m is not None and len(truth_m) > 1:
         cv2.polylines(img, [view.pixels(truth_m)], False, (215, 215, 215), 1, cv2.LINE_AA)
@@ -185,7 +187,7 @@ def panel_background(
     for k in markers:
         draw_marker(img, view, k)
     put_text(img, title, (10, 22), 0.5, BLACK)
-    legend = f"orange: {label} so far   grey: whole path   grid {GRID_STEP_M:g} m"
+    legend = f"orange: {label} so far (pale: on the floor)   grey: whole path   grid {GRID_STEP_M:g} m"
     put_text(img, legend + ("   dark: truth" if truth_m is not None else ""), (10, 42), 0.4, (90, 90, 90))
     return img
 
@@ -200,16 +202,24 @@ def draw_panel(
     target: MapMarker | None = None,
     caption: str = "",
 ) -> np.ndarray:
-    """A copy of ``background`` with the path so far (N, 3), the truth so far, the drone (a dot and its
-    heading, 0.15 m) and the ``target`` marker outlined thick; ``caption`` at the bottom."""
+    """A copy of ``background`` with the path so far (N, 3) and its shadow on the floor, the truth so far, the
+    drone (a dot, its heading 0.15 m, a line down to the floor) and the ``target`` marker outlined thick;
+    ``caption`` at the bottom. The shadow and the drop line say where over the floor the path is, which an
+    orthographic view alone leaves ambiguous with height."""
     img = background.copy()
     if target is not None:
         draw_marker(img, view, target, colour=TARGET, thickness=3)
+    if len(path_m) > 1:
+        shadow = np.array(path_m, dtype=np.float64)
+        shadow[:, 2] = view.floor_z_m
+        cv2.polylines(img, [view.pixels(shadow)], False, SHADOW, 1, cv2.LINE_AA)
     if truth_m is not None and len(truth_m) > 1:
         cv2.polylines(img, [view.pixels(truth_m)], False, TRUTH, 1, cv2.LINE_AA)
     if len(path_m) > 1:
         cv2.polylines(img, [view.pixels(path_m)], False, ESTIMATE, 2, cv2.LINE_AA)
     if world_T_body is not None:
+        foot = np.array([[world_T_body.t[0], world_T_body.t[1], view.floor_z_m]])
+        cv2.line(img, tuple(view.pixels(world_T_body.t)[0]), tuple(view.pixels(foot)[0]), SHADOW, 1, cv2.LINE_AA)
         body, nose = view.pixels(world_T_body.apply(np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0]])))
         cv2.line(img, tuple(body), tuple(nose), ESTIMATE, 2, cv2.LINE_AA)
         cv2.circle(img, tuple(body), 5, ESTIMATE, -1, cv2.LINE_AA)

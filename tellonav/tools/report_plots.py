@@ -260,7 +260,8 @@ def control_figure(control: ControlSeries, handoffs: Sequence[Handoff], *, t0_ns
     t = _seconds(control.stamps_ns, t0_ns)
     names = ("x error (m)", "y error (m)", "z error (m)", "yaw error (deg)")
     for i, (ax, name) in enumerate(zip(axes, names, strict=True)):
-        ax.plot(t, control.error[:, i], color=AXIS_COLOURS[i] if i < 3 else "#444444", lw=1.0)
+        # steps: each status holds until the next, so a hand-off's jump sits on its line
+        ax.plot(t, control.error[:, i], color=AXIS_COLOURS[i] if i < 3 else "#444444", lw=1.0, drawstyle="steps-post")
         ax.axhline(0, color="black", lw=0.5)
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
