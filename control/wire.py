@@ -25,26 +25,30 @@ VERSION = 1
 __all__ = ["VERSION", "dump", "error_dict", "event_dict", "load", "status_dict"]
 
 
+def _message(schema: str, drone: str, stamp_ns: int, **fields: Any) -> dict[str, Any]:
+    """A message of ``schema``: its schema, version, drone and stamp first, then ``fields``."""
+    return {"schema": schema, "version": VERSION, "drone": drone, "stamp_ns": int(stamp_ns), **fields}
+
+
 def status_dict(drone: str, s: ControlStatus) -> dict[str, Any]:
-    return {
-        "schema": "tellonav.control",
-        "version": VERSION,
-        "drone": drone,
-        "stamp_ns": int(s.stamp_ns),
-        "phase": s.phase.value,
-        "autonomy": bool(s.autonomy),
-        "mode": s.mode,
-        "target_id": int(s.target_id),
-        "error": None if s.error is None else [float(v) for v in s.error],
-        "sticks": s.sticks.as_list(),
-        "pose_age_s": finite(s.pose_age_s),
-        "latency_s": finite(s.latency_s),
-        "battery_frac": finite(s.battery_frac),
-        "height_m": finite(s.height_m),
-        "failsafe": s.failsafe,
-        "world_T_body": None if s.world_T_body is None else pose_json(s.world_T_body),
-        "visited": [int(i) for i in s.visited],
-    }
+    return _message(
+        "tellonav.control",
+        drone,
+        s.stamp_ns,
+        phase=s.phase.value,
+        autonomy=bool(s.autonomy),
+        mode=s.mode,
+        target_id=int(s.target_id),
+        error=None if s.error is None else [float(v) for v in s.error],
+        sticks=s.sticks.as_list(),
+        pose_age_s=finite(s.pose_age_s),
+        latency_s=finite(s.latency_s),
+        battery_frac=finite(s.battery_frac),
+        height_m=finite(s.height_m),
+        failsafe=s.failsafe,
+        world_T_body=None if s.world_T_body is None else pose_json(s.world_T_body),
+        visited=[int(i) for i in s.visited],
+    )
 
 
 def error_dict(s: ControlStatus) -> dict[str, Any] | None:
@@ -58,15 +62,8 @@ def error_dict(s: ControlStatus) -> dict[str, Any] | None:
 
 
 def event_dict(drone: str, e: ControlEvent) -> dict[str, Any]:
-    return {
-        "schema": "tellonav.control_event",
-        "version": VERSION,
-        "drone": drone,
-        "stamp_ns": int(e.stamp_ns),
-        "kind": e.kind.value,
-        "message": e.message,
-        "marker_id": e.marker_id,
-    }
+    return _message("tellonav.control_event", drone, e.stamp_ns, kind=e.kind.value, message=e.message,
+                    marker_id=e.marker_id)
 
 
 def load(data: bytes, schema: str) -> dict[str, Any]:
