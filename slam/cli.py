@@ -18,7 +18,7 @@ from typing import TextIO
 from tqdm import tqdm
 
 from slam.build import METHODS, BuildConfig, BuildResult, build_map, tum_text
-from slam.cliargs import add_estimator_arguments, add_marker_arguments, check_marker_ids
+from slam.cliargs import add_estimator_arguments, add_marker_arguments, check_marker_ids, estimator_settings
 from slam.export import FORMATS, aruco_builtin_name, aruco_dictionary_text, export_map
 from slam.inputs import detect_ahead, image_files, input_kind, open_input
 from slam.mapfile import load_map, save_map, write_text_atomic
@@ -130,16 +130,12 @@ def run_build(args: argparse.Namespace) -> int:
     if args.trajectory:
         check_writable(args.trajectory, "--trajectory")
     config = BuildConfig(
-        dictionary=args.dictionary,
         marker_size_m=args.marker_size,
         marker_sizes_m=args.marker_sizes,
-        fps=args.fps,
-        origin_id=args.origin,
-        origin_mount=args.origin_mount,
-        method=args.method,
-        floor=args.floor,
-        use_velocity=not args.no_velocity,
         border_margin=args.border_margin,
+        fps=args.fps,
+        method=args.method,
+        **estimator_settings(args),
     )
     camera = load_camera(args.camera)
     path = Path(args.input)

@@ -6,6 +6,7 @@ defaulted alike. The generic ones (camera, zenoh endpoints, logs, seed, duration
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from slam.build import MOUNTS
 from slam.detect import BORDER_MARGIN, DetectorConfig
@@ -61,6 +62,13 @@ def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...]
                    help="; ".join(f"{m}: {METHOD_HELP[m]}" for m in methods) + f" (default {method})")
     p.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
     p.add_argument("--no-velocity", action="store_true", help=f"do not use {source} state's velocity as a motion model")
+
+
+def estimator_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The estimator's settings :func:`add_estimator_arguments`' options (and ``--dictionary``) give, by the
+    names :class:`~slam.config.EstimatorConfig` and :class:`~slam.build.BuildConfig` both take them."""
+    return {"origin_id": args.origin, "origin_mount": args.origin_mount, "dictionary": args.dictionary,
+            "floor": args.floor, "use_velocity": not args.no_velocity}  # fmt: skip
 
 
 def check_marker_ids(dictionary: str, origin: int, sizes: dict[int, float]) -> None:

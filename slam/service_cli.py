@@ -9,7 +9,13 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from slam.cliargs import add_estimator_arguments, add_marker_arguments, check_marker_ids, detector_config_from_args
+from slam.cliargs import (
+    add_estimator_arguments,
+    add_marker_arguments,
+    check_marker_ids,
+    detector_config_from_args,
+    estimator_settings,
+)
 from slam.estimator import EstimatorConfig
 from slam.pipeline import METHODS, SlamPipeline
 from slam.service import ControllerGuard, SlamPublisher, SlamService, live_source, replay_source
@@ -72,13 +78,9 @@ def _pipeline(args: argparse.Namespace) -> SlamPipeline:
 
         prior = load_map(args.map)
     estimator = EstimatorConfig(
-        origin_id=args.origin,
-        origin_mount=args.origin_mount,
-        dictionary=args.dictionary,
-        floor=args.floor,
+        **estimator_settings(args),
         use_attitude=not args.no_attitude,
         use_tof=args.tof,
-        use_velocity=not args.no_velocity,
         prior_map=prior,
         keep_mapping=bool(args.keep_mapping or prior is None),
     )
