@@ -143,17 +143,22 @@ def part1(n_frames: int) -> None:
             refine_corners_by_edges_batch(gray, batch, cam)
             ts.append(time.perf_counter() - t)
         print(f"edge refinement of {n} markers: {stats(np.array(ts) * 1e3)}")
-    for split in (False, True):
-        live_schedule(cam, course, [img for img, _ in frames], split)
+    # process time as well: on a machine other work loads, it is what the steps would take alone
+    for clock in (time.perf_counter, time.process_time):
+        for split in (False, True):
+            live_schedule(cam, course, [img for img, _ in frames], split, clock)
 
 
-def live_schedule(cam, course, images: list[np.ndarray], split: bool, fps: float = 30.0) -> None:
+def live_schedule(
+    cam, course, images: list[np.ndarray], split: bool, clock=time.perf_counter, fps: float = 30.0
+) -> None:
     """The live service's frame -> pose latency on the same renders, arriving at ``fps`` on a virtual
     clock: the service takes the newest frame that has arrived when it is free (the ones before it are
     skipped) and spends the measured time on it. ``split``: the pose is published after detection and
     ``SlamPipeline.localise``, the map's update (iSAM2, the map's marginals) follows it (issue 11);
     otherwise after the whole ``step`` with the new map, as the service did before. Not included: H.264
-    decoding (another thread), zenoh, the flight log."""
+    decoding (another thread), zenoh, the flight log. ``clock``: wall (``perf_counter``) or this
+    process's CPU time (``process_time``: what the steps cost without the waits other processes cause)."""
     pipeline = SlamPipeline(cam, DetectorConfig(), EstimatorConfig(floor=True, origin_id=course.origin_id))
     period = 1.0 / fps
     free_at, i, skipped = 0.0, 0, 0
@@ -166,15 +171,15 @@ def live_schedule(cam, course, images: list[np.ndarray], split: bool, fps: float
             i, arrival = newest, newest * period
         start = max(free_at, arrival)
         item = InputFrame(round(arrival * 1e9), image=images[i])
-        t = time.perf_counter()
+        t = clock()
         if split:
             pipeline.localise(item)
-            pose_s = time.perf_counter() - t
+            pose_s = clock() - t
             pipeline.update_map()
         else:
             pipeline.step(item)
-            pose_s = time.perf_counter() - t
-        busy_s = time.perf_counter() - t
+            pose_s = clock() - t
+        busy_s = clock() - t
         latency.append(start - arrival + pose_s)
         after_pose.append(busy_s - pose_s)
         free_at = start + busy_s
@@ -182,8 +187,8 @@ def live_schedule(cam, course, images: list[np.ndarray], split: bool, fps: float
     ms = np.array(latency) * 1e3
     what = "pose after localise, map update after it" if split else "pose after the whole step (before issue 11)"
     print(
-        f"live schedule at {fps:.0f} fps, {what}: frame -> pose {stats(ms)}, {skipped} of {len(images)} frames "
-        f"skipped; after the pose: {stats(np.array(after_pose) * 1e3)}"
+        f"live schedule at {fps:.0f} fps, {clock.__name__}, {what}: frame -> pose {stats(ms)}, {skipped} of "
+        f"{len(images)} frames skipped; after the pose: {stats(np.array(after_pose) * 1e3)}"
     )
 
 

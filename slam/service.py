@@ -12,6 +12,7 @@ This module is an edge: sockets, zenoh, files, clocks and threads live here, the
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -38,6 +39,7 @@ HEALTH_PERIOD_NS = 1_000_000_000
 LOST_AFTER_NS = 1_000_000_000  # localised before, but no frame since this long: health says lost
 LATENCY_BIN_MS = 0.1  # the whole run's latency histogram: 0.1 ms bins up to 2 s
 LATENCY_BINS = 20_000
+FULL_GC_PERIOD_NS = 60_000_000_000  # Python's full collections between frames at most this often
 
 
 class SlamPublisher:
@@ -280,13 +282,54 @@ class SlamService:
             self.flight_log.write_json_bytes("/slam/health", now_ns, data, "tellonav.health", {"type": "object"})
 
     def run(self, source: Iterator[InputFrame], stop: threading.Event | None = None) -> None:
-        for item in source:
-            if stop is not None and stop.is_set():
-                break
-            if item.state is not None:
-                self.on_state(item.state)
-            if item.image is not None:
-                self.on_frame(item)
+        """Every item of ``source`` in turn. Python's cyclic garbage collector runs between items
+        (``GarbageBetweenFrames``), not wherever an allocation inside a frame's localisation trips it."""
+        garbage = GarbageBetweenFrames(self.clock_ns)
+        try:
+            for item in source:
+                if stop is not None and stop.is_set():
+                    break
+                if item.state is not None:
+                    self.on_state(item.state)
+                if item.image is not None:
+                    self.on_frame(item)
+                garbage.collect()
+        finally:
+            garbage.close()
+
+
+class GarbageBetweenFrames:
+    """Python's cyclic garbage collector, off the frame's path: automatic collection is off while it
+    lives and ``collect`` (called between frames) does what the collector would have done by then, the
+    youngest generations by their thresholds, a full collection at most every ``FULL_GC_PERIOD_NS``.
+    What exists when it starts (modules, gtsam, zenoh, the pipeline) is never garbage: it is frozen out
+    of the collections, so a full one scans only what the flight added (a full collection took 170 ms
+    with these 66 000 objects in, on a loaded machine). ``close`` turns automatic collection back on."""
+
+    def __init__(self, clock_ns: Callable[[], int]) -> None:
+        self._clock_ns = clock_ns
+        self._was_enabled = gc.isenabled()
+        self._last_full_ns = clock_ns()
+        gc.freeze()
+        gc.disable()
+
+    def collect(self) -> int | None:
+        """The generation collected now, or None."""
+        counts, thresholds = gc.get_count(), gc.get_threshold()
+        now = self._clock_ns()
+        if counts[2] >= thresholds[2] and now - self._last_full_ns >= FULL_GC_PERIOD_NS:
+            self._last_full_ns = now
+            gc.collect(2)
+            return 2
+        for generation in (1, 0):
+            if counts[generation] >= thresholds[generation]:
+                gc.collect(generation)
+                return generation
+        return None
+
+    def close(self) -> None:
+        if self._was_enabled:
+            gc.enable()
 
 
 class ControllerGuard:

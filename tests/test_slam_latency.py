@@ -6,6 +6,7 @@ of the u9 course, not from sockets or a clock.
 
 from __future__ import annotations
 
+import gc
 import itertools
 import threading
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from slam.detect import DetectorConfig
 from slam.estimator import EstimatorConfig, MarkerSlam
 from slam.inputs import InputFrame
 from slam.pipeline import SlamPipeline
-from slam.service import SlamService, Stats, live_source
+from slam.service import FULL_GC_PERIOD_NS, GarbageBetweenFrames, SlamService, Stats, live_source
 from tellonav.messages import VideoFrame
 
 
@@ -156,3 +157,50 @@ def test_the_whole_runs_percentiles_come_from_a_bounded_histogram() -> None:
     assert abs(st.percentile(50) - np.percentile(latencies[-300:], 50)) < 1e-9  # health's window
     st.add(0, 1e6, True)  # beyond the last bin: counted there, not lost
     assert st.run_percentile(100) > 1000
+
+
+def test_garbage_is_collected_between_frames_not_inside_them() -> None:
+    now = [0]
+    enabled = gc.isenabled()
+    garbage = GarbageBetweenFrames(lambda: now[0])
+    try:
+        assert not gc.isenabled()
+        gc.collect(0)
+        assert garbage.collect() is None or gc.get_count()[0] < gc.get_threshold()[0]
+        cycles = []
+        for _ in range(2 * gc.get_threshold()[0]):  # garbage with cycles: only a collection frees it
+            a: list = []
+            a.append(a)
+            cycles.append(a)
+        del cycles, a
+        assert gc.get_count()[0] >= gc.get_threshold()[0]  # nothing collected it on the way
+        assert garbage.collect() in (0, 1)
+        assert gc.get_count()[0] < gc.get_threshold()[0]
+        while gc.get_count()[2] < gc.get_threshold()[2]:  # the young collections that make a full one due
+            gc.collect(1)
+        assert garbage.collect() is None  # due, but a full one waits for its period
+        now[0] = FULL_GC_PERIOD_NS
+        assert garbage.collect() == 2 and gc.get_count() == (0, 0, 0)
+    finally:
+        garbage.close()
+    assert gc.isenabled() == enabled
+
+
+def test_the_service_run_collects_outside_the_frames_and_restores_the_collector() -> None:
+    course = u9()
+    frames = frames_for(course, floor_path(course, step=0.03), seed=45)[:10]
+    pipe = SlamPipeline(CAM, DetectorConfig(dictionary=course.dictionary), EstimatorConfig())
+    service = SlamService(pipe, None, clock_ns=lambda: 0)
+    seen = []
+    localise = pipe.localise
+
+    def watched(item):
+        seen.append(gc.isenabled())
+        return localise(item)
+
+    pipe.localise = watched  # type: ignore[method-assign]
+    enabled = gc.isenabled()
+    image = np.zeros((2, 2, 3), np.uint8)  # run() estimates pictures; the detections stand in for detection
+    service.run(iter([InputFrame(fd.stamp_ns, image=image, detections=fd) for fd, _ in frames]))
+    assert seen == [False] * 10 and service.stats.frames == 10
+    assert gc.isenabled() == enabled
