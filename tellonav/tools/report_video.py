@@ -180,7 +180,8 @@ def _compose(
 ) -> np.ndarray:
     import cv2
 
-    cam = cv2.resize(image, (cam_w, PANEL_PX), interpolation=cv2.INTER_AREA)
+    # linear: a 0.75 downscale looks alike with area averaging, at a quarter of its cost
+    cam = cv2.resize(image, (cam_w, PANEL_PX), interpolation=cv2.INTER_LINEAR)
     draw_marks(cam, marks, target, scale=cam_w / image.shape[1])
     t_s = (stamp_ns - t0_ns) / NS_PER_S
     put_text(cam, f"camera  t {t_s:6.2f} s", (10, 24), 0.6, (0, 0, 0), 1, box=True)
