@@ -1,0 +1,429 @@
+"""Robustness matrix (issue 11): the SLAM on footage from a renderer it was never tuned on.
+
+    .venv/bin/python benchmarks/bench_robustness.py [--kinds floor_loop,walls] [--seeds 3] \\
+        [--variants mild-h264,strong-png] [--max-duration 20] [--jobs 2] [--json out.json]
+
+Scenes, paths and cameras come from ``benchmarks/robust`` (its own renderer: OpenCV's marker images,
+a full OpenCV lens, supersampled, optical and motion blur, gamma, shot and read noise, H.264 / MPEG-4 /
+lossless). For each kind x variant cell and each seed the frames are detected (``slam.detect``) and run
+* online, through ``SlamPipeline`` as the live service does (the map it gives out, the poses it gives);
+* batch, ``SlamPipeline.batch_optimize`` as ``tellonav map build`` does;
+and two diagnostics that tell per-frame localisation noise from map-shape error:
+* ``truemap``: every frame localised against the TRUE map (``prior_map``, no mapping): the ATE the
+  corners allow with a perfect map;
+* ``truepose``: every marker's pose fitted to its corners from the TRUE camera poses: the map error the
+  corners allow with a perfect trajectory.
+Corner errors against the true projection (mean inward bias, RMS) and the estimator's own corner sigma
+are printed beside them. ATE: RMSE of ``world_T_cam`` positions, in the origin marker's world, no
+alignment; map: mean marker position error. Median over seeds, and the worst seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_slam_accuracy import ate
+from robust.render import Codec, Lens, RayMap, Sensor, Storage, expose, ray_map, render_linear, true_corners_px
+from robust.scenes import FPS, KINDS, Flight, lens_variant, make_flight, states
+
+from slam.config import EstimatorConfig
+from slam.detect import DetectorConfig, MarkerDetector
+from slam.inputs import InputFrame
+from slam.pipeline import SlamPipeline
+from slam.types import FrameDetections, MapEstimate, MarkerEstimate
+from tellonav.camera import CameraModel
+from tellonav.geometry import Transform
+from tellonav.messages import TelloState
+
+TARGETS_CM = {"batch_ate": 2.0, "batch_map": 1.0, "online_ate": 3.0, "online_map": 2.0}
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    lens: str
+    sensor: Sensor
+    storage: Storage
+
+
+VARIANTS = {
+    v.name: v
+    for v in (
+        Variant("mild-h264", "mild", Sensor(), Storage("h264", 2_000_000)),
+        Variant("strong-h264", "strong", Sensor(), Storage("h264", 2_000_000)),
+        Variant("strong-png", "strong", Sensor(), Storage("lossless")),
+        Variant("strong-mpeg4", "strong", Sensor(), Storage("mpeg4", 2_000_000)),
+        Variant(
+            "wide-h264-1M-mblur",
+            "wide",
+            Sensor(supersample=2, sub_frames=3, exposure_s=0.02, psf_sigma_px=0.9, gain=0.8, read_noise_e=10.0),
+            Storage("h264", 1_000_000),
+        ),
+    )
+}
+
+
+def camera_model(lens: Lens, body_T_cam: np.ndarray) -> CameraModel:
+    return CameraModel(
+        lens.fx,
+        lens.fy,
+        lens.cx,
+        lens.cy,
+        lens.dist,
+        lens.width,
+        lens.height,
+        "robust",
+        Transform.from_matrix(body_T_cam),
+    )
+
+
+def tello_state(s) -> TelloState:
+    return TelloState(
+        s.stamp_ns,
+        "1.3",
+        s.roll_rad,
+        s.pitch_rad,
+        s.yaw_rad,
+        s.velocity_body_mps,
+        (0.0, 0.0, 9.81),
+        0.5,
+        0.5,
+        0.0,
+        1.0,
+        0.0,
+        20.0,
+        23.0,
+    )
+
+
+@dataclass
+class Rendered:
+    """One variant of one flight as detected: detections per frame, and each detection's corner errors."""
+
+    frames: list[FrameDetections]
+    corner_err: list[np.ndarray]  # per detection, (4, 2) detected - true, px
+    inward: list[float]  # per corner, px (positive: inside the true outline)
+
+
+def render_flight(flight: Flight, variants: list[Variant], rays: dict[tuple[str, int], RayMap]) -> dict[str, Rendered]:
+    from robust.scenes import body_T_cam
+
+    bTc = body_T_cam(flight.tilt_down_deg)
+    n = int(flight.duration_s * FPS)
+    stamps = np.arange(n) / FPS
+    out = {v.name: Rendered([], [], []) for v in variants}
+    codecs = {v.name: Codec(v.storage) for v in variants}
+    dets = {}
+    true_cams: list[np.ndarray] = []
+    for v in variants:
+        cam = camera_model(lens_variant(v.lens), bTc)
+        dets[v.name] = (
+            MarkerDetector(
+                DetectorConfig(
+                    dictionary=flight.dictionary,
+                    marker_size_m=0.1,
+                    sizes_m={m.marker_id: m.size_m for m in flight.scene.markers},
+                )
+            ),
+            cam,
+        )
+    for k, t in enumerate(stamps):
+        T_center = flight.body_poses(np.array([t]))[0] @ bTc
+        true_cams.append(T_center)
+        linear: dict[tuple[str, int, int], np.ndarray] = {}
+        for v in variants:
+            key = (v.lens, v.sensor.supersample, v.sensor.sub_frames)
+            if key not in linear:
+                sub = (
+                    [0.0]
+                    if v.sensor.sub_frames == 1
+                    else np.linspace(-0.5, 0.5, v.sensor.sub_frames) * v.sensor.exposure_s
+                )
+                poses = [T @ bTc for T in flight.body_poses(t + np.asarray(sub))]
+                linear[key] = render_linear(flight.scene, rays[(v.lens, v.sensor.supersample)], poses)
+            rng = np.random.default_rng([flight.seed, k, hash(v.name) % 2**31])
+            img = expose(linear[key], v.sensor, rng)
+            for dec in codecs[v.name].push(img):
+                _detect(out[v.name], dets[v.name], dec, flight, true_cams)
+    for v in variants:
+        for dec in codecs[v.name].flush():
+            _detect(out[v.name], dets[v.name], dec, flight, true_cams)
+    return out
+
+
+def _detect(r: Rendered, det_cam, img: np.ndarray, flight: Flight, true_cams: list[np.ndarray]) -> None:
+    det, cam = det_cam
+    k = len(r.frames)
+    f = det.detect(img, cam, round(k * 1e9 / FPS))
+    r.frames.append(f)
+    lens = Lens(cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy, tuple(cam.dist))
+    by_id = {m.marker_id: m for m in flight.scene.markers}
+    for d in f.detections:
+        tc = true_corners_px(lens, true_cams[k], by_id[d.marker_id])
+        if tc is None:
+            continue
+        e = d.corners_px - tc
+        r.corner_err.append(e)
+        c = tc.mean(axis=0)
+        toward = (c - tc) / np.linalg.norm(c - tc, axis=1, keepdims=True)
+        r.inward.extend(np.sum(e * toward, axis=1).tolist())
+
+
+def world_of_estimate(flight: Flight) -> np.ndarray:
+    """``estworld_T_room``: the estimator's world is the origin marker's frame (floor), turned 90 deg about
+    its x for a wall origin (``--origin-mount wall``: world z the marker's up)."""
+    m1 = next(m for m in flight.scene.markers if m.marker_id == 1).world_T_marker
+    if flight.origin_mount == "wall":
+        turn = np.eye(4)
+        turn[:3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+        return turn @ np.linalg.inv(m1)
+    return np.linalg.inv(m1)
+
+
+def map_error(est: MapEstimate, true_T: dict[int, np.ndarray]) -> float:
+    errs = [
+        np.linalg.norm(m.world_T_marker.t - true_T[m.marker_id][:3, 3]) for m in est.markers if m.marker_id in true_T
+    ]
+    return float(np.mean(errs)) if errs else float("nan")
+
+
+def true_map(flight: Flight, W: np.ndarray, dictionary: str) -> MapEstimate:
+    ms = tuple(
+        MarkerEstimate(m.marker_id, m.size_m, Transform.from_matrix(W @ m.world_T_marker), np.eye(6) * 1e-12)
+        for m in flight.scene.markers
+    )
+    return MapEstimate(1, dictionary, ms)
+
+
+def map_from_true_poses(
+    frames: list[FrameDetections], cams: list[np.ndarray], cam: CameraModel
+) -> dict[int, np.ndarray]:
+    """Each marker's pose (4x4, in the frame of ``cams``) fitted to its corners in every frame, the camera
+    poses held at the truth: the map the corners alone allow."""
+    from scipy.optimize import least_squares
+
+    obs: dict[int, list[tuple[np.ndarray, np.ndarray, float]]] = {}
+    for f, T in zip(frames, cams, strict=True):
+        for d in f.detections:
+            obs.setdefault(d.marker_id, []).append((T, d.corners_px, d.size_m))
+    out = {}
+    for mid, lst in obs.items():
+        if len(lst) < 3:
+            continue
+        T0, c0, size = lst[len(lst) // 2]
+        h = size / 2
+        corners = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        _, rv, tv = cv2.solvePnP(corners, c0.reshape(4, 1, 2), cam.K, cam.D, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        M0 = Transform.from_rvec_tvec(rv, tv)
+        start = Transform.from_matrix(T0) * M0
+        x0 = np.concatenate([start.rvec(), start.t])
+        inv = [np.linalg.inv(T) for T, _, _ in lst]
+        target = np.concatenate([c.reshape(-1) for _, c, _ in lst])
+
+        def resid(x, inv=inv, target=target, corners=corners):
+            M = np.eye(4)
+            M[:3, :3] = cv2.Rodrigues(x[:3])[0]
+            M[:3, 3] = x[3:]
+            pts = []
+            for Ti in inv:
+                C = Ti @ M
+                px, _ = cv2.projectPoints(corners, cv2.Rodrigues(C[:3, :3])[0], C[:3, 3], cam.K, cam.D)
+                pts.append(px.reshape(-1))
+            return np.concatenate(pts) - target
+
+        sol = least_squares(resid, x0, loss="huber", f_scale=2.0)
+        M = np.eye(4)
+        M[:3, :3] = cv2.Rodrigues(sol.x[:3])[0]
+        M[:3, 3] = sol.x[3:]
+        out[mid] = M
+    return out
+
+
+def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState]) -> dict[str, float]:
+    from robust.scenes import body_T_cam
+
+    cam = camera_model(lens_variant(variant.lens), body_T_cam(flight.tilt_down_deg))
+    W = world_of_estimate(flight)
+    stamps = np.arange(len(r.frames)) / FPS
+    truth_cams = [W @ T @ body_T_cam(flight.tilt_down_deg) for T in flight.body_poses(stamps)]
+    truth = {f.stamp_ns: T[:3, 3] for f, T in zip(r.frames, truth_cams, strict=True)}
+    true_T = {m.marker_id: W @ m.world_T_marker for m in flight.scene.markers}
+    det_cfg = DetectorConfig(dictionary=flight.dictionary)
+    res: dict[str, float] = {}
+
+    def feed(pipe: SlamPipeline) -> dict[int, np.ndarray]:
+        online: dict[int, np.ndarray] = {}
+        si = 0
+        for f in r.frames:
+            while si < len(tstates) and tstates[si].stamp_ns <= f.stamp_ns:
+                pipe.step(InputFrame(tstates[si].stamp_ns, state=tstates[si]))
+                si += 1
+            step = pipe.step(InputFrame(f.stamp_ns, detections=f))
+            if step is not None and step.estimate is not None:
+                online[f.stamp_ns] = step.estimate.world_T_cam.t
+        return online
+
+    est_cfg = EstimatorConfig(dictionary=flight.dictionary, origin_mount=flight.origin_mount)
+    t0 = time.perf_counter()
+    pipe = SlamPipeline(cam, det_cfg, est_cfg, maps=True)
+    online = feed(pipe)
+    res["online_ate"] = ate(online, truth)
+    res["online_map"] = map_error(pipe.current_map(), true_T)
+    res["localised"] = len(online) / max(1, sum(1 for f in r.frames if f.detections))
+    res["corner_sigma_est"] = float(pipe.estimator.corner_sigma_px or math.nan)
+    res["failures"] = len(pipe.failures)
+    try:
+        bmap, btraj = pipe.batch_optimize(frame_covariances=False)
+        res["batch_ate"] = ate({p.stamp_ns: p.world_T_cam.t for p in btraj}, truth)
+        res["batch_map"] = map_error(bmap, true_T)
+        res["mapped"] = len(bmap.markers) / len({d.marker_id for f in r.frames for d in f.detections} or {0})
+    except Exception as e:  # a failed batch is a result, not a crash of the matrix
+        print(f"   batch failed: {type(e).__name__}: {e}", file=sys.stderr)
+        res["batch_ate"] = res["batch_map"] = math.nan
+    # (a) per-frame localisation against the true map
+    tm = SlamPipeline(
+        cam,
+        det_cfg,
+        EstimatorConfig(
+            dictionary=flight.dictionary, prior_map=true_map(flight, W, flight.dictionary), keep_mapping=False
+        ),
+        maps=False,
+    )
+    res["truemap_ate"] = ate(feed(tm), truth)
+    # (b) the map from the true poses
+    tp = map_from_true_poses(r.frames, truth_cams, cam)
+    errs = [np.linalg.norm(tp[i][:3, 3] - true_T[i][:3, 3]) for i in tp if i in true_T and i != 1]
+    res["truepose_map"] = float(np.mean(errs)) if errs else math.nan
+    e = np.array(r.corner_err).reshape(-1, 2) if r.corner_err else np.zeros((0, 2))
+    res["corner_rms_px"] = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else math.nan
+    res["corner_inward_px"] = float(np.mean(r.inward)) if r.inward else math.nan
+    res["t_slam_s"] = time.perf_counter() - t0
+    return res
+
+
+_RAYS: dict[tuple[str, int], RayMap] = {}
+
+
+def run_flight(job: tuple[str, int, list[str], float]) -> list[dict[str, object]]:
+    kind, seed, names, max_dur = job
+    variants = [VARIANTS[n] for n in names]
+    for v in variants:
+        key = (v.lens, v.sensor.supersample)
+        if key not in _RAYS:
+            _RAYS[key] = ray_map(lens_variant(v.lens), v.sensor.supersample)
+    flight = make_flight(kind, seed, max_dur)
+    t0 = time.perf_counter()
+    rendered = render_flight(flight, variants, _RAYS)
+    t_render = time.perf_counter() - t0
+    tstates = [tello_state(s) for s in states(flight, np.random.default_rng([seed, 7]))]
+    rows = []
+    for v in variants:
+        res = run_cell(flight, v, rendered[v.name], tstates)
+        row = {
+            "kind": kind,
+            "seed": seed,
+            "variant": v.name,
+            "frames": len(rendered[v.name].frames),
+            "speed": flight.path.speed,
+            "height": flight.path.height,
+            "t_render_s": t_render,
+            **res,
+        }
+        print(
+            f"{kind:10s} seed {seed} {v.name:20s} {row['frames']:4d} fr "
+            f"{flight.path.speed:.2f} m/s h {flight.path.height:.2f}: "
+            + " ".join(
+                f"{k} {100 * row[k]:.2f}"
+                for k in ("online_ate", "online_map", "batch_ate", "batch_map", "truemap_ate", "truepose_map")
+            )
+            + f" cm; corners rms {row['corner_rms_px']:.3f} inward {row['corner_inward_px']:+.3f} px, sigma est "
+            f"{row['corner_sigma_est']:.2f}; render {t_render:.0f} s slam {row['t_slam_s']:.0f} s",
+            flush=True,
+        )
+        rows.append(row)
+    return rows
+
+
+COLS = ("online_ate", "online_map", "batch_ate", "batch_map", "truemap_ate", "truepose_map")
+
+
+def table(rows: list[dict[str, object]]) -> tuple[list[str], tuple[str, str, str, float]]:
+    """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
+    lines = [
+        "| kind | variant | seeds | online ATE | online map | batch ATE | batch map | true-map ATE | true-pose map "
+        "| corner RMS / inward px | sigma est px |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    worst = ("", "", "", -1.0)
+    cells = sorted(
+        {(str(r["kind"]), str(r["variant"])) for r in rows},
+        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1])),
+    )
+    for kind, var in cells:
+        rs = [r for r in rows if r["kind"] == kind and r["variant"] == var]
+        parts = []
+        for c in COLS:
+            vals = np.array([float(r[c]) for r in rs])
+            med, mx = 100 * np.nanmedian(vals), 100 * np.nanmax(vals)
+            parts.append(f"{med:.2f} / {mx:.2f}")
+            if c in TARGETS_CM:
+                over = med / TARGETS_CM[c]
+                if over > worst[3]:
+                    worst = (kind, var, c, over)
+        cr = np.nanmedian([float(r["corner_rms_px"]) for r in rs])
+        ci = np.nanmedian([float(r["corner_inward_px"]) for r in rs])
+        se = np.nanmedian([float(r["corner_sigma_est"]) for r in rs])
+        lines.append(f"| {kind} | {var} | {len(rs)} | " + " | ".join(parts) + f" | {cr:.3f} / {ci:+.3f} | {se:.2f} |")
+    return lines, worst
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per kind")
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--max-duration", type=float, default=20.0, help="seconds of flight at most")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    names = [n for n in args.variants.split(",") if n]
+    jobs = [
+        (k, s, names, args.max_duration)
+        for k in args.kinds.split(",")
+        for s in range(args.first_seed, args.first_seed + args.seeds)
+    ]
+    t0 = time.perf_counter()
+    rows: list[dict[str, object]] = []
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as ex:
+            for rs in ex.map(run_flight, jobs):
+                rows += rs
+    else:
+        for j in jobs:
+            rows += run_flight(j)
+    lines, worst = table(rows)
+    print("\nmedian / worst seed; ATE and map in cm\n")
+    print("\n".join(lines))
+    print(
+        f"\nworst cell (median against its target): {worst[0]} / {worst[1]}: {worst[2]} at {worst[3]:.2f}x the target"
+    )
+    print(f"total {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,66 @@
+"""The robustness benchmark's own renderer (benchmarks/robust/render.py): its geometry. A marker it renders
+through a strongly distorted, off-centre lens (k1 k2 p1 p2 k3), supersampled and without gamma or blur,
+is detected where its true corners project, within a fraction of a pixel."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from robust.render import Lens, Marker, Room, Sensor, expose, make_scene, ray_map, render_linear, true_corners_px
+
+from slam.detect import DetectorConfig, MarkerDetector
+from tellonav.camera import CameraModel
+
+LENS = Lens(640, 480, 520.0, 524.0, 338.0, 226.0, (-0.30, 0.14, 0.0012, -0.0009, -0.035))
+LEVEL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # optical axes of a level body
+
+
+def _camera(pitch_deg: float, height: float) -> np.ndarray:
+    a = np.radians(pitch_deg)
+    ry = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3] = ry @ LEVEL
+    T[:3, 3] = [-0.35, 0.0, height]
+    return T
+
+
+def test_ray_map_inverts_the_lens() -> None:
+    rays = ray_map(LENS, 2)
+    assert rays.max_error_px < 1e-3
+    px = LENS.project(
+        np.column_stack([rays.centres[::37, ::41].reshape(-1, 2), np.ones(rays.centres[::37, ::41].size // 2)])
+    )
+    ys, xs = np.mgrid[0:480:37, 0:640:41]
+    assert np.allclose(px, np.column_stack([xs.ravel(), ys.ravel()]), atol=1e-3)
+
+
+@pytest.mark.parametrize("dictionary", ["DICT_7X7_100", "DICT_APRILTAG_36h11"])
+def test_detected_corners_match_the_projected_truth(dictionary: str) -> None:
+    markers = []
+    for k, (x, y, yaw) in enumerate([(0.25, 0.14, 0.3), (0.35, -0.2, 1.1), (0.05, -0.12, -0.6)]):
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:3, 3] = [x, y, 0.0]
+        markers.append(Marker(k + 1, 0.1, T, dictionary))
+    scene = make_scene(Room(-1.0, 2.0, -1.5, 1.5, seed=3), markers)
+    world_T_cam = _camera(35.0, 0.45)
+    img = expose(
+        render_linear(scene, ray_map(LENS, 4), [world_T_cam]),
+        Sensor(psf_sigma_px=0.0, gamma=1.0, read_noise_e=0.0, full_well_e=1e12),
+        np.random.default_rng(0),
+    )
+    cam = CameraModel(LENS.fx, LENS.fy, LENS.cx, LENS.cy, LENS.dist, LENS.width, LENS.height)
+    det = MarkerDetector(DetectorConfig(dictionary=dictionary, marker_size_m=0.1))
+    found = det.detect(img, cam, 0)
+    assert set(found.ids) == {1, 2, 3}
+    for d in found.detections:
+        truth = true_corners_px(LENS, world_T_cam, markers[d.marker_id - 1])
+        assert truth is not None
+        err = np.linalg.norm(d.corners_px - truth, axis=1)
+        assert err.max() < 0.3, (d.marker_id, err)
+        assert np.sqrt(np.mean(err**2)) < 0.15, (d.marker_id, err)
