@@ -314,12 +314,15 @@ def test_an_unusable_log_is_one_clear_line_naming_it(tmp_path, capsys, make, exp
     assert len(err.splitlines()) == 1 and expect in err, err
 
 
-def test_out_naming_a_file_is_refused(tmp_path, capsys) -> None:
+def test_out_naming_a_file_and_a_missing_camera_are_refused_before_the_log_is_read(tmp_path, capsys) -> None:
     (tmp_path / "f").write_text("x")
     (tmp_path / "d").mkdir()
-    (tmp_path / "d" / "slam.mcap").write_bytes(b"\x89MCAP0\r\n")
+    (tmp_path / "d" / "slam.mcap").write_bytes(b"\x89MCAP0\r\n")  # a log that reading would refuse
     assert main(["report", str(tmp_path / "d"), "--out", str(tmp_path / "f")]) == 1
     assert "--out: " in capsys.readouterr().err
+    missing = tmp_path / "nocam.yaml"
+    assert main(["report", str(tmp_path / "d"), "--out", str(tmp_path / "o"), "--camera", str(missing)]) == 1
+    assert "nocam.yaml" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------------- the pure parts

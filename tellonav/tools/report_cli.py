@@ -195,6 +195,10 @@ def run(args: argparse.Namespace) -> int:
     config = eval_config(args)
     inputs = find_inputs(args.log)
     out = _out_dir(args.out)
+    if args.camera:  # read now, so a bad one is refused before the logs are
+        from tellonav.camera import load_camera
+
+        load_camera(args.camera)
     counts, metadata = _counts(inputs.main)
     records = _read_records(inputs)
     estimate = load(str(inputs.main), "estimate", args) if counts.get(SLAM_BODY_TOPIC) else None
