@@ -7,31 +7,24 @@ over several runs. Target: >= 100 fps.
 
 from __future__ import annotations
 
-import os
 import statistics
-import struct
 import sys
 import time
 from pathlib import Path
 
 from tellonav.tello.video import H264Decoder, H264Reassembler
+from tellonav.testdata import split_lp32, testdata_dir
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = 7
 
 
 def main() -> int:
-    data_dir = Path(os.environ.get("TELLONAV_TESTDATA", REPO.parent / "shared" / "data")) / "tello_video"
-    path = data_dir / "test_packets.lp32"
+    path = testdata_dir() / "tello_video" / "test_packets.lp32"
     if not path.is_file():
         print(f"bench_decode: skipped, {path} not found (set TELLONAV_TESTDATA)")
         return 0
-    raw = path.read_bytes()
-    packets, i = [], 0
-    while i < len(raw):
-        (n,) = struct.unpack_from(">I", raw, i)
-        packets.append(raw[i + 4 : i + 4 + n])
-        i += 4 + n
+    packets = split_lp32(path.read_bytes())
 
     per_picture_ms: list[float] = []
     run_fps: list[float] = []

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import statistics
 import sys
 import time
@@ -31,6 +30,7 @@ from slam.inputs import open_input, seconds_to_ns  # noqa: E402
 from tellonav.camera import CameraModel, load_camera  # noqa: E402
 from tellonav.errors import EstimatorError  # noqa: E402
 from tellonav.geometry import Transform  # noqa: E402
+from tellonav.testdata import testdata_dir  # noqa: E402
 
 
 def read_tum_positions(path: Path) -> dict[int, np.ndarray]:
@@ -104,7 +104,7 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    data = Path(os.environ.get("TELLONAV_TESTDATA", REPO.parent / "shared" / "data"))
+    data = testdata_dir()
     if not data.is_dir():
         print(f"test data not found at {data}", file=sys.stderr)
         return 1

@@ -12,9 +12,7 @@
 from __future__ import annotations
 
 import math
-import os
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -25,8 +23,9 @@ from slam.evaluate import associate, ate_rmse
 from slam.inputs import open_input
 from tellonav.camera import CameraModel, load_camera
 from tellonav.geometry import Transform
+from tellonav.testdata import testdata_dir
 
-DATA = Path(os.environ.get("TELLONAV_TESTDATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+DATA = testdata_dir()
 
 
 def raspicam() -> None:

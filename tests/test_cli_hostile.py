@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, free_tcp_port
+from conftest import REPO, free_tcp_port, map_text
 
 TIMEOUT_S = 15.0  # a row that takes longer is a hang (each needs 0.1-1 s, more on a loaded machine)
 
@@ -61,22 +61,7 @@ waypoints:
 """
 
 _COV = "[" + ", ".join(["0.0"] * 36) + "]"
-GOOD_MAP = f"""format: tellonav-map/1
-frame: world
-dictionary: DICT_7X7_100
-origin_id: 1
-markers:
-  - id: 1
-    size_m: 0.0957
-    position_m: [0.0, 0.0, 0.0]
-    orientation_xyzw: [0.0, 0.0, 0.0, 1.0]
-    covariance: {_COV}
-  - id: 2
-    size_m: 0.0957
-    position_m: [0.5, 0.0, 0.0]
-    orientation_xyzw: [0.0, 0.0, 0.0, 1.0]
-    covariance: {_COV}
-"""
+GOOD_MAP = map_text(0.0, 0.5)
 GOOD = {"camera": GOOD_CAMERA, "course": GOOD_COURSE, "path": GOOD_PATH, "map": GOOD_MAP}
 WHAT = {"camera": "camera file", "course": "course file", "path": "path file", "map": "map file"}
 HUGE_INT = "9" * 400  # a YAML integer too large for a float

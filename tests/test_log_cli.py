@@ -5,18 +5,18 @@ from __future__ import annotations
 
 import json
 import struct
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from conftest import run_tellonav
 
 from tellonav.cliargs import default_log_path
 from tellonav.log import FlightLogWriter, open_log
 from tellonav.messages import CommandOutcome, CommandRecord
 from tellonav.tello.state import parse_state
 from tellonav.tello.video import H264Reassembler
+from tellonav.testdata import split_lp32
 
 # A real SDK 2.0 state line (ECOSYSTEM-NOTES) and real replies of a Tello.
 REAL_STATE = (
@@ -25,20 +25,8 @@ REAL_STATE = (
 )
 
 
-def _tellonav(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "tellonav.cli", *args], capture_output=True, text=True, timeout=120, check=False
-    )
-
-
 def _real_packets(testdata: Path) -> list[bytes]:
-    data = (testdata / "tello_video" / "test_packets.lp32").read_bytes()
-    packets, i = [], 0
-    while i < len(data):
-        (n,) = struct.unpack(">I", data[i : i + 4])
-        packets.append(data[i + 4 : i + 4 + n])
-        i += 4 + n
-    return packets
+    return split_lp32((testdata / "tello_video" / "test_packets.lp32").read_bytes())
 
 
 @pytest.fixture
@@ -68,7 +56,7 @@ def test_info_on_a_real_small_log(real_log: tuple[Path, int]) -> None:
     import av
 
     path, units = real_log
-    res = _tellonav("log", "info", str(path))
+    res = run_tellonav("log", "info", str(path))
     assert res.returncode == 0, res.stderr
     out = res.stdout
     assert "closed cleanly  yes" in out
@@ -89,7 +77,7 @@ def test_info_on_a_real_small_log(real_log: tuple[Path, int]) -> None:
     pictures += len(codec.decode(None))
     assert pictures == 68
     assert states[0].battery_frac == 0.51 and states[0].accel_mps2[2] > 9.8  # SI, forward-left-up
-    js = _tellonav("log", "info", "--json", str(path))
+    js = run_tellonav("log", "info", "--json", str(path))
     summary = json.loads(js.stdout)
     assert summary["closed_cleanly"] and summary["message_count"] == 12 + 12 + 2 + units
 
@@ -105,7 +93,7 @@ def test_info_on_a_real_small_log(real_log: tuple[Path, int]) -> None:
 def test_info_on_a_bad_file_fails_clearly(tmp_path: Path, content: bytes, expected: str) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)
-    res = _tellonav("log", "info", str(bad))
+    res = run_tellonav("log", "info", str(bad))
     assert res.returncode == 1
     assert res.stdout == ""
     assert res.stderr.startswith(f"tellonav: error: {bad}: ")
@@ -157,7 +145,7 @@ def test_info_and_recover_on_a_damaged_log_as_processes(tmp_path: Path) -> None:
     assert len(_chunk_data_spans(data)) == 15
     log.write_bytes(_flip_in_chunk(data, 7))
 
-    res = _tellonav("log", "info", str(log))
+    res = run_tellonav("log", "info", str(log))
     assert res.returncode == 0, res.stderr
     assert "closed cleanly  yes" not in res.stdout
     assert "closed cleanly  NO: DAMAGED: 1 of 15 chunks fail their checks" in res.stdout
@@ -165,7 +153,7 @@ def test_info_and_recover_on_a_damaged_log_as_processes(tmp_path: Path) -> None:
     assert "1 chunk lost with 20 messages (exact) from 1.400 s to 1.590 s (counted by its message index)" in res.stdout
     assert "messages        280 from 0.000 s to 2.990 s" in res.stdout
 
-    js = json.loads(_tellonav("log", "info", "--json", str(log)).stdout)
+    js = json.loads(run_tellonav("log", "info", "--json", str(log)).stdout)
     assert (js["closed_cleanly"], js["damaged"], js["writer_finished"]) == (False, True, True)
     assert (js["damaged_chunks"], js["chunk_count"], js["message_count"]) == (1, 14, 280)
     assert (js["lost_messages"], js["lost_messages_bound"], js["lost_seconds"]) == (20, "exact", pytest.approx(0.19))
@@ -173,7 +161,7 @@ def test_info_and_recover_on_a_damaged_log_as_processes(tmp_path: Path) -> None:
     assert (damage["what"], damage["lost_start_ns"], damage["lost_end_ns"]) == ("chunk", 1_400_000_000, 1_590_000_000)
 
     fixed = tmp_path / "out" / "fixed.mcap"
-    rec = _tellonav("log", "recover", str(log), "--out", str(fixed))
+    rec = run_tellonav("log", "recover", str(log), "--out", str(fixed))
     assert rec.returncode == 0, rec.stderr
     assert rec.stdout.startswith(f"tellonav log recover: wrote 280 messages (2.990 s) to {fixed}\n")
     assert "the source is damaged: 1 of 15 chunks fail their checks; lost 20 messages (exact)" in rec.stdout
@@ -185,10 +173,10 @@ def test_info_and_recover_on_a_damaged_log_as_processes(tmp_path: Path) -> None:
 
     # an existing --out (perhaps another flight's log) is never overwritten without --force
     before = fixed.read_bytes()
-    again = _tellonav("log", "recover", str(log), "--out", str(fixed))
+    again = run_tellonav("log", "recover", str(log), "--out", str(fixed))
     assert again.returncode == 1 and "exists; give another --out, or --force" in again.stderr
     assert fixed.read_bytes() == before
-    assert _tellonav("log", "recover", str(log), "--out", str(fixed), "--force").returncode == 0
+    assert run_tellonav("log", "recover", str(log), "--out", str(fixed), "--force").returncode == 0
 
 
 def test_a_log_whose_only_chunk_is_damaged_cannot_be_recovered(tmp_path: Path) -> None:
@@ -198,7 +186,7 @@ def test_a_log_whose_only_chunk_is_damaged_cannot_be_recovered(tmp_path: Path) -
             w.on_state(i * 1000, b"pitch:%d;" % i * 20, None)
     log.write_bytes(_flip_in_chunk(log.read_bytes(), 0))
     out = tmp_path / "x.mcap"
-    res = _tellonav("log", "recover", str(log), "--out", str(out))
+    res = run_tellonav("log", "recover", str(log), "--out", str(out))
     assert res.returncode == 1 and res.stdout == ""
     assert res.stderr.startswith(f"tellonav: error: {log}: corrupt flight log: nothing in it can be recovered")
     assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
@@ -225,7 +213,7 @@ def test_unusable_input_fails_in_one_line(
     bad = tmp_path / "bad.mcap"
     make(bad)
     out = tmp_path / "out.mcap"
-    res = _tellonav("log", command, str(bad), *(["--out", str(out)] if command == "recover" else []))
+    res = run_tellonav("log", command, str(bad), *(["--out", str(out)] if command == "recover" else []))
     assert res.returncode == 1
     assert res.stdout == ""
     assert res.stderr.startswith(f"tellonav: error: {bad}: ")

@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from conftest import run_tellonav
+
 from tellonav.log import open_log
 from tellonav.log.topics import STATE, STATE_RAW
 
@@ -37,12 +39,6 @@ while True:
         print(last, flush=True)
     time.sleep(0.001)
 """
-
-
-def _tellonav(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "tellonav.cli", *args], capture_output=True, text=True, timeout=120, check=False
-    )
 
 
 def test_sigkill_mid_write_then_info_and_recover(tmp_path: Path) -> None:
@@ -79,16 +75,16 @@ def test_sigkill_mid_write_then_info_and_recover(tmp_path: Path) -> None:
         assert [st.stamp_ns for st in states] == [i * 10_000_000 for i in range(n)]
         assert s.message_count == 2 * n
 
-    info = _tellonav("log", "info", str(log))
+    info = run_tellonav("log", "info", str(log))
     assert info.returncode == 0, info.stderr
     assert "closed cleanly  NO" in info.stdout
     assert f"{2 * n} messages read from" in info.stdout
     assert "/tello/state_raw" in info.stdout
 
     fixed = tmp_path / "fixed.mcap"
-    rec = _tellonav("log", "recover", str(log), "--out", str(fixed))
+    rec = run_tellonav("log", "recover", str(log), "--out", str(fixed))
     assert rec.returncode == 0, rec.stderr
-    info2 = _tellonav("log", "info", "--json", str(fixed))
+    info2 = run_tellonav("log", "info", "--json", str(fixed))
     assert info2.returncode == 0, info2.stderr
     summary = json.loads(info2.stdout)
     assert summary["closed_cleanly"] is True
@@ -102,7 +98,7 @@ def test_sigkill_mid_write_then_info_and_recover(tmp_path: Path) -> None:
     chunks = _chunk_records(data)
     hurt = tmp_path / "killed_and_flipped.mcap"
     hurt.write_bytes(_invert_a_byte(data, *chunks[len(chunks) // 2]))
-    info3 = _tellonav("log", "info", str(hurt))
+    info3 = run_tellonav("log", "info", str(hurt))
     assert info3.returncode == 0, info3.stderr
     assert "closed cleanly  NO: DAMAGED: 1 of" in info3.stdout and "the writer did not finish" in info3.stdout
     with open_log(hurt) as r:
@@ -112,7 +108,7 @@ def test_sigkill_mid_write_then_info_and_recover(tmp_path: Path) -> None:
         kept = [m.payload.raw for m in r.messages(topics=STATE_RAW)]
     assert len(kept) == n - 20 and set(kept) < set(raw)
     fixed2 = tmp_path / "fixed2.mcap"
-    rec2 = _tellonav("log", "recover", str(hurt), "--out", str(fixed2))
+    rec2 = run_tellonav("log", "recover", str(hurt), "--out", str(fixed2))
     assert rec2.returncode == 0, rec2.stderr
     assert "lost 40 messages (exact)" in rec2.stdout
     with open_log(fixed2) as r:

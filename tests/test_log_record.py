@@ -5,41 +5,24 @@ from __future__ import annotations
 
 import re
 import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import REPO, free_udp_port, run_tellonav, start_tellonav, stop_process
 
 from tellonav.log import open_log
 from tellonav.messages import CommandOutcome
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 @pytest.fixture
 def simulator() -> Iterator[tuple[int, int, int]]:
-    state_port, video_port = _free_udp_port(), _free_udp_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "tellonav.cli", "sim",
-            "--course", str(REPO / "config/courses/rect13.yaml"),
-            "--camera", str(REPO / "config/cameras/tello.yaml"),
-            "--address", "127.0.0.1", "--cmd-port", "0",
-            "--state-port", str(state_port), "--video-port", str(video_port), "--sdk", "2.0",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    state_port, video_port = free_udp_port(), free_udp_port()
+    proc = start_tellonav(
+        "sim", "--course", REPO / "config/courses/rect13.yaml", "--camera", REPO / "config/cameras/tello.yaml",
+        "--address", "127.0.0.1", "--cmd-port", "0",
+        "--state-port", str(state_port), "--video-port", str(video_port), "--sdk", "2.0",
     )  # fmt: skip
     try:
         assert proc.stdout is not None
@@ -48,28 +31,15 @@ def simulator() -> Iterator[tuple[int, int, int]]:
         assert m, f"simulator did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
         yield int(m.group(1)), state_port, video_port
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
 
 
 def test_record_until_ctrl_c(simulator: tuple[int, int, int], tmp_path: Path) -> None:
     cmd_port, state_port, video_port = simulator
     out = tmp_path / "live.mcap"
-    rec = subprocess.Popen(
-        [
-            sys.executable, "-m", "tellonav.cli", "record",
-            "--drone", "127.0.0.1", "--cmd-port", str(cmd_port),
-            "--local-ip", "127.0.0.1", "--local-cmd-port", "0",
-            "--state-port", str(state_port), "--video-port", str(video_port),
-            "--out", str(out),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    rec = start_tellonav(
+        "record", "--drone", "127.0.0.1", "--cmd-port", str(cmd_port), "--local-ip", "127.0.0.1",
+        "--local-cmd-port", "0", "--state-port", str(state_port), "--video-port", str(video_port), "--out", out,
     )  # fmt: skip
     assert rec.stdout is not None
     started = rec.stdout.readline()
@@ -97,17 +67,10 @@ def test_record_until_ctrl_c(simulator: tuple[int, int, int], tmp_path: Path) ->
 def test_record_reports_a_silent_drone(tmp_path: Path) -> None:
     """Nobody answers on the command port: a clear error and exit 1, and the log is still valid."""
     out = tmp_path / "none.mcap"
-    res = subprocess.run(
-        [
-            sys.executable, "-m", "tellonav.cli", "record",
-            "--drone", "127.0.0.1", "--cmd-port", str(_free_udp_port()),
-            "--local-ip", "127.0.0.1", "--local-cmd-port", "0",
-            "--state-port", str(_free_udp_port()), "--video-port", str(_free_udp_port()),
-            "--out", str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+    res = run_tellonav(
+        "record", "--drone", "127.0.0.1", "--cmd-port", str(free_udp_port()), "--local-ip", "127.0.0.1",
+        "--local-cmd-port", "0", "--state-port", str(free_udp_port()), "--video-port", str(free_udp_port()),
+        "--out", out,
     )  # fmt: skip
     assert res.returncode == 1
     assert res.stderr.startswith("tellonav: error: ")

@@ -13,14 +13,13 @@ from __future__ import annotations
 import csv
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+from conftest import free_udp_port, stop_process
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -87,26 +86,11 @@ CLIENT = textwrap.dedent(
 )
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("0.0.0.0", 0))
-        return s.getsockname()[1]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 @pytest.mark.slow
 def test_djitellopy_flies_the_simulator(tmp_path: Path) -> None:
     pytest.importorskip("djitellopy")
-    client_port, state_port, video_port = free_udp_port(), free_udp_port(), free_udp_port()
+    # djitellopy binds its ports on every address: free there, not only on loopback
+    client_port, state_port, video_port = (free_udp_port("0.0.0.0") for _ in range(3))
     truth_csv = tmp_path / "truth.csv"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim = subprocess.Popen(
@@ -130,7 +114,7 @@ def test_djitellopy_flies_the_simulator(tmp_path: Path) -> None:
         assert client.returncode == 0 and results, client.stdout[-2000:] + client.stderr[-4000:]
         out = json.loads(results[0][len("RESULT "):])
     finally:
-        _stop(sim)
+        stop_process(sim, timeout_s=5)
     assert sim.returncode == 0, sim.stderr.read() if sim.stderr else ""
     print(out["t"])
 

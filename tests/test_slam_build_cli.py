@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_tellonav
 
 from slam.export import read_aruco, read_fiducials, read_tagslam
 from slam.mapfile import load_map
@@ -28,10 +29,7 @@ distortion_coefficients: {rows: 1, cols: 5, data: [0.15701, -0.28627, -5.6e-5, 0
 
 
 def tellonav(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "tellonav.cli", *map(str, args)],
-        cwd=REPO, capture_output=True, text=True, timeout=180,
-    )
+    return run_tellonav(*args, timeout_s=180)
 
 
 def read_tum(path: Path) -> dict[int, Transform]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import need_testdata
 
 from slam.detect import (
     DetectorConfig,
@@ -29,16 +29,12 @@ from tellonav.markers import marker_corners, marker_image
 from tellonav.sim.render import Renderer, RenderOptions
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("TELLONAV_TESTDATA", REPO.parent / "shared" / "data"))
 CAM = load_camera(REPO / "config/cameras/tello.yaml")
 DICT = "DICT_7X7_100"
 
 
 def need(rel: str) -> Path:
-    p = DATA / rel
-    if not p.exists():
-        pytest.skip(f"real test data not found: {p} (set TELLONAV_TESTDATA)")
-    return p
+    return need_testdata(rel)
 
 
 def paste(img: np.ndarray, marker_id: int, quad_px: np.ndarray, dictionary: str = DICT) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import map_text
 
 from slam.mapfile import format_float, load_map, map_from_text, map_to_text, save_map
 from slam.types import MapEstimate, MarkerEstimate
@@ -68,22 +69,7 @@ def test_small_numbers_stay_numbers() -> None:
     assert back.marker(1).covariance[0, 0] == 1e-7
 
 
-GOOD = """format: tellonav-map/1
-frame: world
-dictionary: DICT_7X7_100
-origin_id: 1
-markers:
-  - id: 1
-    size_m: 0.0957
-    position_m: [0.0, 0.0, 0.0]
-    orientation_xyzw: [0.0, 0.0, 0.0, 1.0]
-    covariance: [COV]
-  - id: 2
-    size_m: 0.0957
-    position_m: [1.0, 0.0, 0.0]
-    orientation_xyzw: [0.0, 0.0, 0.0, 1.0]
-    covariance: [COV]
-""".replace("COV", ", ".join(["0.0"] * 36))
+GOOD = map_text(0.0, 1.0)
 
 
 def test_good_text_loads() -> None:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
+from conftest import need_testdata
 
 from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners
 from slam.estimator import EstimatorConfig, MarkerSlam
@@ -17,14 +16,9 @@ from slam.evaluate import associate, ate_rmse
 from tellonav.camera import CameraModel, load_camera
 from tellonav.geometry import Transform
 
-DATA = Path(os.environ.get("TELLONAV_TESTDATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
-
 
 def need(rel: str) -> Path:
-    p = DATA / rel
-    if not p.exists():
-        pytest.skip(f"real test data not found: {p} (set TELLONAV_TESTDATA)")
-    return p
+    return need_testdata(rel)
 
 
 def test_raspicam_frame_matches_reference_transforms():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import free_tcp_port, free_udp_port
 from rendered import render_walls_log
 
 from slam import wire
@@ -21,18 +21,6 @@ from tellonav.geometry import Transform
 from tellonav.log.reader import open_log
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_port(ip: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((ip, 0))
-        return s.getsockname()[1]
 
 
 def tellonav(*args: str, **kw) -> subprocess.Popen:

@@ -10,22 +10,12 @@ import threading
 import time
 
 import pytest
-from test_tello_fakes import FakeDrone, Reply, default_script
+from fakes import FakeDrone, Recorder, Reply, default_script
 
 from tellonav.errors import CommandRejected, TelloTimeout
-from tellonav.messages import CommandOutcome, CommandRecord, LinkObserver
+from tellonav.messages import CommandOutcome
 from tellonav.tello.commands import ChannelClosed, CommandChannel
 from tellonav.tello.rc import RcSender
-
-
-class Records(LinkObserver):
-    def __init__(self) -> None:
-        self.records: list[CommandRecord] = []
-        self.lock = threading.Lock()
-
-    def on_command(self, record: CommandRecord) -> None:
-        with self.lock:
-            self.records.append(record)
 
 
 def channel(drone: FakeDrone, **kw) -> CommandChannel:
@@ -35,7 +25,7 @@ def channel(drone: FakeDrone, **kw) -> CommandChannel:
 
 
 def test_replies_and_records() -> None:
-    obs = Records()
+    obs = Recorder()
     with FakeDrone() as drone:
         ch = channel(drone, observer=obs)
         try:
@@ -44,12 +34,12 @@ def test_replies_and_records() -> None:
             assert ch.send("height?") == "15dm"
         finally:
             ch.close()
-    assert [(r.command, r.reply, r.outcome, r.attempt) for r in obs.records] == [
+    assert [(r.command, r.reply, r.outcome, r.attempt) for r in obs.commands] == [
         ("command", "ok", CommandOutcome.OK, 1),
         ("battery?", "87", CommandOutcome.OK, 1),
         ("height?", "15dm", CommandOutcome.OK, 1),
     ]
-    assert all(r.reply_ns is not None and r.reply_ns >= r.sent_ns for r in obs.records)
+    assert all(r.reply_ns is not None and r.reply_ns >= r.sent_ns for r in obs.commands)
 
 
 def test_late_reply_after_timeout_is_discarded_and_next_command_gets_its_own() -> None:
@@ -111,7 +101,7 @@ def test_movement_is_sent_exactly_once_when_its_ok_is_lost() -> None:
     def script(command: str, n: int) -> list[Reply]:
         return [] if command == "forward 50" else default_script()(command, n)
 
-    obs = Records()
+    obs = Recorder()
     with FakeDrone(script=script) as drone:
         ch = channel(drone, observer=obs, command_timeout_s=0.15, retries=5)
         try:
@@ -121,7 +111,7 @@ def test_movement_is_sent_exactly_once_when_its_ok_is_lost() -> None:
         finally:
             ch.close()
         assert drone.count("forward 50") == 1
-    assert [(r.command, r.outcome, r.attempt) for r in obs.records] == [("forward 50", CommandOutcome.TIMEOUT, 1)]
+    assert [(r.command, r.outcome, r.attempt) for r in obs.commands] == [("forward 50", CommandOutcome.TIMEOUT, 1)]
 
 
 def test_safe_commands_are_retried_until_answered() -> None:
@@ -130,7 +120,7 @@ def test_safe_commands_are_retried_until_answered() -> None:
             return []  # the first two replies are lost
         return default_script()(command, n)
 
-    obs = Records()
+    obs = Recorder()
     with FakeDrone(script=script) as drone:
         ch = channel(drone, observer=obs, query_timeout_s=0.1, retries=2)
         try:
@@ -138,7 +128,7 @@ def test_safe_commands_are_retried_until_answered() -> None:
         finally:
             ch.close()
         assert drone.count("command") == 3
-    assert [(r.outcome, r.attempt) for r in obs.records] == [
+    assert [(r.outcome, r.attempt) for r in obs.commands] == [
         (CommandOutcome.TIMEOUT, 1),
         (CommandOutcome.TIMEOUT, 2),
         (CommandOutcome.OK, 3),

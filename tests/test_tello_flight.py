@@ -9,7 +9,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from test_tello_fakes import free_udp_port
+from conftest import free_udp_port
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course

@@ -12,8 +12,6 @@ import random
 import re
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -23,9 +21,10 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
+from conftest import free_udp_port, start_tellonav
+from fakes import REAL_STATE_13, REAL_STATE_20, FakeDrone
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_tello_fakes import REAL_STATE_13, REAL_STATE_20, FakeDrone, free_udp_port
 from test_tello_video import encode_stream, read_lp32, run, tello_datagrams
 
 from tellonav.errors import ReplyParseError
@@ -346,18 +345,9 @@ def test_record_keeps_every_valid_packet_among_poisoned_ones_and_exits_0(tmp_pat
 
         sender = threading.Thread(target=warm_up, daemon=True)
         sender.start()
-        rec = subprocess.Popen(
-            [
-                sys.executable, "-m", "tellonav.cli", "record",
-                "--drone", "127.0.0.1", "--cmd-port", str(drone.port),
-                "--local-ip", "127.0.0.1", "--local-cmd-port", "0",
-                "--state-port", str(state_port), "--video-port", str(video_port),
-                "--out", str(out),
-            ],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
+        rec = start_tellonav(
+            "record", "--drone", "127.0.0.1", "--cmd-port", str(drone.port), "--local-ip", "127.0.0.1",
+            "--local-cmd-port", "0", "--state-port", str(state_port), "--video-port", str(video_port), "--out", out,
         )  # fmt: skip
         try:
             assert rec.stdout is not None

@@ -7,8 +7,7 @@ from __future__ import annotations
 import contextlib
 
 import pytest
-from conftest import REPO
-from test_tello_fakes import free_udp_port
+from conftest import REPO, free_udp_port
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from test_tello_fakes import REAL_STATE_13, REAL_STATE_20, FakeDrone, Reply, default_script, free_udp_port
+from conftest import free_udp_port
+from fakes import REAL_STATE_13, REAL_STATE_20, FakeDrone, Reply, default_script
 
 from tellonav.errors import ConfigError, TelloTimeout
 from tellonav.messages import CommandRecord, LinkObserver, TelloState

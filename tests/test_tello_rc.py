@@ -6,7 +6,7 @@ import itertools
 import time
 
 import pytest
-from test_tello_fakes import FakeDrone
+from fakes import FakeDrone
 
 from tellonav.errors import WorkerFailed
 from tellonav.tello.commands import CommandChannel

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_tello_fakes import free_udp_port
+from conftest import free_udp_port
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course

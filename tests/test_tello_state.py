@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 import random
 import socket
-import threading
 import time
 
 import pytest
-from test_tello_fakes import REAL_STATE_13, REAL_STATE_20, free_udp_port
+from conftest import free_udp_port
+from fakes import REAL_STATE_13, REAL_STATE_20, Recorder
 
 from tellonav.errors import DecodeError, WorkerFailed
 from tellonav.messages import LinkObserver, TelloState
@@ -133,16 +133,6 @@ def test_random_corruption_never_escapes_as_another_exception() -> None:
     assert parsed + rejected == 3000  # ...and none raised anything but StateParseError
 
 
-class _Recorder(LinkObserver):
-    def __init__(self) -> None:
-        self.calls: list[tuple[int, bytes, TelloState | None]] = []
-        self.lock = threading.Lock()
-
-    def on_state(self, stamp_ns: int, raw: bytes, state: TelloState | None) -> None:
-        with self.lock:
-            self.calls.append((stamp_ns, raw, state))
-
-
 def _wait(cond, timeout_s: float = 3.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not cond():
@@ -152,7 +142,7 @@ def _wait(cond, timeout_s: float = 3.0) -> None:
 
 def test_receiver_keeps_newest_counts_rejects_and_filters_sender() -> None:
     port = free_udp_port()
-    obs = _Recorder()
+    obs = Recorder()
     rx = StateReceiver("127.0.0.1", ("127.0.0.1", port), observer=obs)
     newest = LIVE_13
     packets = [REAL_STATE_20, b"\xcc\x58\x00\x7c\x68", b"garbage;", REAL_STATE_13[:40], newest, b"\xccab"]
@@ -178,8 +168,8 @@ def test_receiver_keeps_newest_counts_rejects_and_filters_sender() -> None:
         }
         latest = rx.latest()
         assert latest is not None and latest.yaw_rad == pytest.approx(math.radians(93))
-        assert [raw for _, raw, _ in obs.calls] == packets  # every accepted packet, parsed or not
-        assert [s is None for _, _, s in obs.calls] == [False, True, True, True, False, True]
+        assert [raw for _, raw, _ in obs.states] == packets  # every accepted packet, parsed or not
+        assert [s is None for _, _, s in obs.states] == [False, True, True, True, False, True]
         rx.check()
     finally:
         rx.close()

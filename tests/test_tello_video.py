@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import random
 import socket
-import struct
 import threading
 import time
 from fractions import Fraction
@@ -15,23 +14,19 @@ from pathlib import Path
 import av
 import numpy as np
 import pytest
-from test_tello_fakes import free_udp_port
+from conftest import free_udp_port
+from fakes import Recorder
 
 from tellonav.errors import WorkerFailed
 from tellonav.messages import AccessUnit, LinkObserver, VideoFrame
 from tellonav.tello.video import H264Decoder, H264Reassembler, VideoReceiver, nal_type
+from tellonav.testdata import split_lp32
 
 MAX_PAYLOAD = 1460
 
 
 def read_lp32(path: Path) -> list[bytes]:
-    raw = path.read_bytes()
-    out, i = [], 0
-    while i < len(raw):
-        (n,) = struct.unpack_from(">I", raw, i)
-        out.append(raw[i + 4 : i + 4 + n])
-        i += 4 + n
-    return out
+    return split_lp32(path.read_bytes())
 
 
 def reference_frames(path: Path) -> list[np.ndarray]:
@@ -242,16 +237,6 @@ def test_any_single_lost_datagram_never_breaks_the_stream(synthetic) -> None:
 # ---------------------------------------------------------------- VideoReceiver over loopback UDP
 
 
-class UnitLog(LinkObserver):
-    def __init__(self) -> None:
-        self.units: list[AccessUnit] = []
-        self.lock = threading.Lock()
-
-    def on_access_unit(self, unit: AccessUnit) -> None:
-        with self.lock:
-            self.units.append(unit)
-
-
 def send_paced(packets: list[bytes], to: tuple[str, int], src_ip: str = "127.0.0.1") -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((src_ip, 0))
@@ -264,7 +249,7 @@ def send_paced(packets: list[bytes], to: tuple[str, int], src_ip: str = "127.0.0
 def test_video_receiver_over_udp_with_real_packets(tello_video: Path) -> None:
     packets = read_lp32(tello_video / "test_packets.lp32")
     port = free_udp_port()
-    log = UnitLog()
+    log = Recorder()
     rx = VideoReceiver("127.0.0.1", ("127.0.0.1", port), observer=log, queue_size=256)
     try:
         assert rx.latest() is None and rx.wait_frame(timeout_s=0.05) is None
