@@ -252,6 +252,16 @@ def test_a_given_truth_that_does_not_overlap_the_log_is_one_clear_error(flight, 
     assert len(err.splitlines()) == 1 and "no estimate poses have a truth pose" in err, err
 
 
+@pytest.mark.slow
+def test_motive_options_without_a_motive_truth_are_refused(flight, tmp_path, capsys) -> None:
+    log = str(flight.dir / "slam.mcap")
+    assert main(["report", log, "--truth-body", "drone", "--out", str(tmp_path)]) == 1
+    assert "--truth-body: only with a Motive CSV as --truth" in capsys.readouterr().err
+    truth = str(flight.dir / "truth.csv")
+    assert main(["report", log, "--truth", truth, "--truth-body", "drone", "--out", str(tmp_path)]) == 1
+    assert "is not a Motive CSV export" in capsys.readouterr().err  # tellonav eval's own check
+
+
 def test_a_recorded_log_without_slam_draws_its_truth_and_runs_the_detector(tmp_path) -> None:
     """A log as the simulator's recorder writes it (video, /sim/ground_truth, the run record naming the
     course): no estimate, no map, no detections; the report draws the truth and the course's markers and
