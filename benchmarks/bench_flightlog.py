@@ -39,22 +39,9 @@ def _flight_messages(seconds: int, rng: np.random.Generator) -> list[tuple[str, 
         out.append(("video", AccessUnit(stamp, nal + pool[start : start + size], k % 30 == 0)))
         out.append(("truth", GroundTruth(stamp, Transform.from_rpy(0.01, 0.02, k * 0.001, [k * 0.001, 0.0, 0.4]))))
         if k % 3 == 0:
-            s = TelloState(
-                stamp,
-                "2.0",
-                0.0,
-                0.01,
-                0.5,
-                (0.3, 0.0, 0.0),
-                (0.0, 0.0, 9.81),
-                0.4,
-                0.4,
-                148.0,
-                0.8,
-                k / 30,
-                50.0,
-                53.0,
-            )
+            s = TelloState(stamp, "2.0", roll_rad=0.0, pitch_rad=0.01, yaw_rad=0.5, velocity_mps=(0.3, 0.0, 0.0),
+                           accel_mps2=(0.0, 0.0, 9.81), tof_m=0.4, height_m=0.4, baro_m=148.0, battery_frac=0.8,
+                           flight_time_s=k / 30, temp_low_c=50.0, temp_high_c=53.0)  # fmt: skip
             out.append(("state", s))
     return out
 

@@ -28,22 +28,9 @@ TABLE = load_target_table(REPO / "config/targets/thesis.yaml")
 
 
 def state(t_s: float, height_m: float = 0.0, battery: float = 0.8, motor_s: float = 0.0) -> StateInput:
-    s = TelloState(
-        int(t_s * S),
-        "1.3",
-        0.0,
-        0.0,
-        0.0,
-        (0.0, 0.0, 0.0),
-        (0.0, 0.0, 9.81),
-        max(0.1, height_m),
-        height_m,
-        100.0,
-        battery,
-        motor_s,
-        50.0,
-        53.0,
-    )
+    s = TelloState(int(t_s * S), "1.3", roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, velocity_mps=(0.0, 0.0, 0.0),
+                   accel_mps2=(0.0, 0.0, 9.81), tof_m=max(0.1, height_m), height_m=height_m, baro_m=100.0,
+                   battery_frac=battery, flight_time_s=motor_s, temp_low_c=50.0, temp_high_c=53.0)  # fmt: skip
     return StateInput(s, int(t_s * S))
 
 

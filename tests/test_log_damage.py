@@ -37,22 +37,9 @@ Msg = tuple[str, int, bytes]  # topic, log time, data
 
 
 def _state(stamp_ns: int, i: int) -> TelloState:
-    return TelloState(
-        stamp_ns,
-        "2.0",
-        0.001 * i,
-        0.0,
-        0.5,
-        (0.1, 0.0, 0.0),
-        (0.0, 0.0, 9.81),
-        0.4,
-        0.4,
-        148.0,
-        0.8,
-        i / 100,
-        50.0,
-        53.0,
-    )
+    return TelloState(stamp_ns, "2.0", roll_rad=0.001 * i, pitch_rad=0.0, yaw_rad=0.5, velocity_mps=(0.1, 0.0, 0.0),
+                      accel_mps2=(0.0, 0.0, 9.81), tof_m=0.4, height_m=0.4, baro_m=148.0, battery_frac=0.8,
+                      flight_time_s=i / 100, temp_low_c=50.0, temp_high_c=53.0)  # fmt: skip
 
 
 def _write_log(path: Path, *, state_hz: int = STATE_HZ, fps: int = FPS, chunk_ns: int = CHUNK_NS) -> None:
