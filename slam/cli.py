@@ -31,17 +31,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("map", help="build a marker map offline, or export one to other tools")
     sub = p.add_subparsers(dest="map_command", metavar="SUBCOMMAND")
     sub.required = True
-    _add_build(sub)
-    _add_export(sub)
-
-
-def _add_build(sub: argparse._SubParsersAction) -> None:
-    b = add_command(
+    build = add_command(
         sub, "build", run_build,
         "build a marker map and camera trajectory from a flight log, video, images or a detections CSV",
         "INPUT: a flight log (.mcap), a video (mp4, avi, mkv, mov, raw .h264), a folder of images or one image, "
         "or a CSV of corner detections 'stamp,tag_id,x0,y0,x1,y1,x2,y2,x3,y3' (stamps in s).",
     )  # fmt: skip
+    _add_build_arguments(build)
+    export = add_command(sub, "export", run_export, "convert a tellonav map to ArUco, TagSLAM, fiducial_slam or JSON")
+    export.add_argument("map", metavar="MAP")
+    export.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
+    export.add_argument("--out", metavar="FILE", help="output file (default: standard output)")
+
+
+def _add_build_arguments(b: argparse.ArgumentParser) -> None:
     b.add_argument("input", metavar="INPUT")
     add_camera_argument(b, "ROS camera_info or OpenCV YAML", required=True)
     add_marker_arguments(b)
@@ -51,13 +54,6 @@ def _add_build(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--map", required=True, metavar="OUT.yaml", help="where to write the map")
     b.add_argument("--trajectory", metavar="OUT.tum", help="where to write world_T_cam per frame (TUM)")
     b.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
-
-
-def _add_export(sub: argparse._SubParsersAction) -> None:
-    e = add_command(sub, "export", run_export, "convert a tellonav map to ArUco, TagSLAM, fiducial_slam or JSON")
-    e.add_argument("map", metavar="MAP")
-    e.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
-    e.add_argument("--out", metavar="FILE", help="output file (default: standard output)")
 
 
 # --- progress ---------------------------------------------------------------------------------------
