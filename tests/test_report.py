@@ -19,7 +19,7 @@ import av
 import cv2
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, run_tellonav
 
 from tellonav.cli import main
 from tellonav.geometry import Transform
@@ -252,6 +252,31 @@ def test_a_given_truth_that_does_not_overlap_the_log_is_one_clear_error(flight, 
     assert len(err.splitlines()) == 1 and "no estimate poses have a truth pose" in err, err
 
 
+def _recorded_log(log_path: Path) -> None:
+    """A log as the simulator's recorder writes it: 20 pictures (markers 1 and 2 in view), the truth, the run
+    record naming the course and camera; no SLAM, no controller."""
+    from tellonav.camera import load_camera
+    from tellonav.course import load_course
+    from tellonav.log.writer import FlightLogWriter
+    from tellonav.messages import AccessUnit, GroundTruth
+    from tellonav.sim.encode import H264Encoder, is_keyframe
+    from tellonav.sim.render import Renderer, RenderOptions
+
+    cam = load_camera(CAMERA)
+    course = load_course(COURSE)
+    renderer = Renderer(course, cam, RenderOptions(background_scale=4))
+    encoder = H264Encoder(cam.width, cam.height, fps=30, keyframe_interval=10)
+    rng = np.random.default_rng(7)
+    with FlightLogWriter.open(log_path) as log:
+        log.write_run_info(course=str(COURSE), camera=str(CAMERA), seed=7)
+        for i in range(20):
+            world_T_body = Transform.from_rpy(0, 0, math.pi / 2, [0.0, -1.1 + 0.005 * i, 0.45])
+            stamp = 2_000_000_000 + i * 33_333_333
+            log.on_ground_truth(GroundTruth(stamp, world_T_body))
+            for unit in encoder.encode(renderer.render(world_T_body * cam.body_T_cam, rng)):
+                log.on_access_unit(AccessUnit(stamp, unit, is_keyframe(unit)))
+
+
 @pytest.mark.slow
 def test_motive_options_without_a_motive_truth_are_refused(flight, tmp_path, capsys) -> None:
     log = str(flight.dir / "slam.mcap")
@@ -266,34 +291,17 @@ def test_a_recorded_log_without_slam_draws_its_truth_and_runs_the_detector(tmp_p
     """A log as the simulator's recorder writes it (video, /sim/ground_truth, the run record naming the
     course): no estimate, no map, no detections; the report draws the truth and the course's markers and
     finds the markers in the pictures itself."""
-    from tellonav.camera import load_camera
-    from tellonav.course import load_course
-    from tellonav.log.writer import FlightLogWriter
-    from tellonav.messages import AccessUnit, GroundTruth
-    from tellonav.sim.encode import H264Encoder, is_keyframe
-    from tellonav.sim.render import Renderer, RenderOptions
-
-    cam = load_camera(CAMERA)
-    course = load_course(COURSE)
-    renderer = Renderer(course, cam, RenderOptions(background_scale=4))
-    encoder = H264Encoder(cam.width, cam.height, fps=30, keyframe_interval=10)
-    rng = np.random.default_rng(7)
     log_path = tmp_path / "rec.mcap"
-    with FlightLogWriter.open(log_path) as log:
-        log.write_run_info(course=str(COURSE), camera=str(CAMERA), seed=7)
-        for i in range(20):
-            world_T_body = Transform.from_rpy(0, 0, math.pi / 2, [0.0, -1.1 + 0.005 * i, 0.45])
-            stamp = 2_000_000_000 + i * 33_333_333
-            log.on_ground_truth(GroundTruth(stamp, world_T_body))
-            for unit in encoder.encode(renderer.render(world_T_body * cam.body_T_cam, rng)):
-                log.on_access_unit(AccessUnit(stamp, unit, is_keyframe(unit)))
+    _recorded_log(log_path)
     out = tmp_path / "r"
     assert main(["report", str(log_path), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["evaluation"] is None and summary["estimate_poses"] is None
     assert summary["video"]["detections_from"] == "detector"
     assert summary["video"]["frames"] == 20
-    assert {m["id"] for m in summary["markers"]} == set(course.ids)  # the course's markers, no sigma
+    from tellonav.course import load_course
+
+    assert {m["id"] for m in summary["markers"]} == set(load_course(COURSE).ids)  # the course's, no sigma
     assert all(m["sigma_m"] is None for m in summary["markers"])
     assert any("no map" in n for n in summary["notes"])
     _check_png(out / "trajectory.png", PNG_SIZES["trajectory.png"])
@@ -303,6 +311,15 @@ def test_a_recorded_log_without_slam_draws_its_truth_and_runs_the_detector(tmp_p
     # markers 1 and 2 are in view from there: outlined in the detection green
     green = np.all(np.abs(image.astype(int) - MARK) < 40, axis=2).sum()
     assert green > 200, green
+
+
+@pytest.mark.process
+def test_tellonav_report_runs_as_a_command(tmp_path) -> None:
+    _recorded_log(tmp_path / "rec.mcap")
+    done = run_tellonav("report", tmp_path / "rec.mcap", "--out", tmp_path / "r", "--no-video")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1].startswith(f"report: {tmp_path / 'r'} (trajectory.png, markers.png")
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["video"] is None
 
 
 # ----------------------------------------------------------------------------------- unusable inputs
