@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tellonav.cliargs import finite_float
+from tellonav.cliargs import add_command, finite_float
 from tellonav.errors import ConfigError, InputError
 from tellonav.tools.evaluation import ALIGNMENTS, EvalConfig, Evaluation, Stats, evaluate
 from tellonav.tools.trajectory import (
@@ -35,16 +35,14 @@ RPE_DELTA_M = finite_float(0, 1000, "m", lo_open=True)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "eval",
-        help="an estimated trajectory against the truth: ATE, RPE, time offset, plot",
-        description="Compare ESTIMATE with TRUTH: absolute trajectory error (ATE) and relative pose error "
-        "(RPE), in the truth's frame, after the time offset and the alignment you choose. Each is a TUM file "
-        "(stamp x y z qx qy qz qw), a flight log (.mcap: its /slam/world_T_body, or for TRUTH its "
-        "/sim/ground_truth when it has one), a `tellonav sim --truth-csv` file, or, for TRUTH, an OptiTrack "
-        "Motive CSV export (Y-up, Euler XYZ degrees; expressed z-up, or in --truth-frame-body's mean frame). "
-        "Truth time = estimate time + offset.",
-    )
+    p = add_command(
+        subparsers, "eval", run, "an estimated trajectory against the truth: ATE, RPE, time offset, plot",
+        "Compare ESTIMATE with TRUTH: absolute trajectory error (ATE) and relative pose error (RPE), in the truth's "
+        "frame, after the time offset and the alignment you choose. Each is a TUM file (stamp x y z qx qy qz qw), "
+        "a flight log (.mcap: its /slam/world_T_body, or for TRUTH its /sim/ground_truth when it has one), a "
+        "`tellonav sim --truth-csv` file, or, for TRUTH, an OptiTrack Motive CSV export (Y-up, Euler XYZ "
+        "degrees; expressed z-up, or in --truth-frame-body's mean frame). Truth time = estimate time + offset.",
+    )  # fmt: skip
     p.add_argument("estimate", metavar="ESTIMATE", help="the estimated trajectory")
     p.add_argument("truth", metavar="TRUTH", help="the true trajectory")
     p.add_argument(
@@ -58,7 +56,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_comparison_arguments(p)
     p.add_argument("--plot", metavar="OUT.png", help="draw estimate and truth from above and the error over time")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.set_defaults(func=run)
 
 
 def add_comparison_arguments(p: argparse.ArgumentParser) -> None:

@@ -14,7 +14,7 @@ import os
 import secrets
 from pathlib import Path
 
-from tellonav.cliargs import in_range
+from tellonav.cliargs import add_command, in_range
 from tellonav.config import Fields, read_yaml
 from tellonav.course import MARKER_SIZE
 from tellonav.errors import ConfigError
@@ -45,13 +45,12 @@ def marker_ids(text: str) -> tuple[int, ...]:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "markers",
-        help="a PDF of markers to print at their exact size (by id, or a whole course)",
-        description="Write a PDF of ArUco markers on A4 pages: each at its exact size (the black square, edge "
-        "to edge) with its white border, its id and type beside it, and a 10 cm scale bar on every page to "
-        "check the printer's scaling. Print it at 100 % (actual size), not 'fit to page'.",
-    )
+    p = add_command(
+        subparsers, "markers", run, "a PDF of markers to print at their exact size (by id, or a whole course)",
+        "Write a PDF of ArUco markers on A4 pages: each at its exact size (the black square, edge to edge) with "
+        "its white border, its id and type beside it, and a 10 cm scale bar on every page to check the printer's "
+        "scaling. Print it at 100 % (actual size), not 'fit to page'.",
+    )  # fmt: skip
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--ids", type=marker_ids, metavar="ID,ID,...", help="the markers to print, like 1,2,3,50")
     which.add_argument("--course", metavar="FILE", help="a course file: its markers, sizes, types and dictionary")
@@ -73,7 +72,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the target table whose id;type file gives the types (default config/targets/thesis.yaml)",
     )
     p.add_argument("--out", required=True, metavar="FILE.pdf", help="the PDF to write (replaced if it exists)")
-    p.set_defaults(func=run)
 
 
 def load_marker_types(targets: str) -> dict[int, str]:
