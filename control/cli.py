@@ -7,25 +7,14 @@ import signal
 import sys
 import types
 
+from tellonav import cliargs
 from tellonav.bus import DEFAULT_ENDPOINT, topic
-from tellonav.cliargs import (
-    CONFIG_DIR,
-    add_camera_argument,
-    add_command,
-    add_endpoint_arguments,
-    add_log_arguments,
-    bus_config_from_args,
-    finite_float,
-    ipv4,
-    log_path_from_args,
-    port,
-)
 from tellonav.errors import ConfigError
 from tellonav.live import add_foxglove_arguments
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = add_command(
+    p = cliargs.add_command(
         subparsers, "control", run,
         "fly a marker course on the SLAM pose (the thesis's PID and target table), or by hand",
         "Receive the SLAM service's pose over zenoh and fly the drone from the origin marker to the end marker "
@@ -33,12 +22,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "course was completed.",
     )  # fmt: skip
     p.add_argument(
-        "--drone", type=ipv4(), default="192.168.10.1", help="drone IP (default 192.168.10.1, the real Tello)"
+        "--drone", type=cliargs.ipv4(), default="192.168.10.1", help="drone IP (default 192.168.10.1, the real Tello)"
     )
-    p.add_argument("--cmd-port", type=port(allow_zero=False), default=8889, help="drone command port")
+    p.add_argument("--cmd-port", type=cliargs.port(allow_zero=False), default=8889, help="drone command port")
     p.add_argument(
         "--local-ip",
-        type=ipv4(extra=("auto",)),
+        type=cliargs.ipv4(extra=("auto",)),
         default="auto",
         help="local address to send from; must be the SLAM service's (auto: the same rule it uses)",
     )
@@ -48,17 +37,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ("--targets", "targets", "target table"),
         ("--config", "control", "gains, tolerances and failsafes"),
     ):
-        p.add_argument(option, default=str(CONFIG_DIR / path / "thesis.yaml"), metavar="FILE",
+        p.add_argument(option, default=str(cliargs.CONFIG_DIR / path / "thesis.yaml"), metavar="FILE",
                        help=f"{what} (default config/{path}/thesis.yaml)")
-    add_camera_argument(p, "the camera's intrinsics, for what is in view by the map")
-    add_endpoint_arguments(
+    cliargs.add_camera_argument(p, "the camera's intrinsics, for what is in view by the map")
+    cliargs.add_endpoint_arguments(
         p,
         listen="zenoh endpoint to listen on",
         connect=f"zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}, the SLAM service or a router)",
     )
     p.add_argument(
         "--video-latency-s",
-        type=finite_float(0, 10, "s"),
+        type=cliargs.finite_float(0, 10, "s"),
         default=None,
         metavar="S",
         help="starting guess of the video latency (re-estimated in flight), at most the --config's "
@@ -66,9 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-prediction", action="store_true", help="do not carry the pose forward by the latency")
     p.add_argument("--teleop", action="store_true", help="a terminal interface: fly by hand, O for autonomy")
-    p.add_argument("--wait-s", type=finite_float(0, 3600, "s", lo_open=True), default=30.0,
+    p.add_argument("--wait-s", type=cliargs.finite_float(0, 3600, "s", lo_open=True), default=30.0,
                    help="how long to wait for the SLAM service, (0, 3600] s")
-    add_log_arguments(p, "control")
+    cliargs.add_log_arguments(p, "control")
     add_foxglove_arguments(p)
     p.add_argument(
         "--check-course",
@@ -119,13 +108,13 @@ def run(args: argparse.Namespace) -> int:
         check = check_course(course, table, camera, config.view)
         print("\n".join(check.lines()))
         return 0 if check.ok else 1
-    log_path = log_path_from_args(args, "control")
+    log_path = cliargs.log_path_from_args(args, "control")
     node_config = NodeConfig(
         name=args.name,
         drone_ip=args.drone,
         drone_port=args.cmd_port,
         local_ip=args.local_ip,
-        bus=bus_config_from_args(args, connect=(DEFAULT_ENDPOINT,)),
+        bus=cliargs.bus_config_from_args(args, connect=(DEFAULT_ENDPOINT,)),
         log_path=log_path,
         wait_for_slam_s=args.wait_s,
         foxglove_port=args.foxglove_port if args.foxglove else None,
