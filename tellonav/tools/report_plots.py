@@ -15,7 +15,7 @@ import numpy as np
 
 from tellonav.errors import ConfigError
 from tellonav.tools.eval_plot import ERROR_COLOUR, ESTIMATE_COLOUR, TRUTH_COLOUR
-from tellonav.tools.report import ANCHOR_SIGMA_M, ControlSeries, Handoff, MapMarker, SigmaSeries
+from tellonav.tools.report import ControlSeries, Handoff, MapMarker, SigmaSeries, anchor_ids
 from tellonav.tools.trajectory import NS_PER_S
 
 AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z
@@ -207,13 +207,14 @@ def markers_figure(
         fig.text(0.5, 0.5, note or "no marker covariance in this log", ha="center", va="center", fontsize=18, wrap=True)
         fig.suptitle(title, fontsize=12)
         return fig
+    anchors = set(anchor_ids(tuple(with_cov)))
     x = np.arange(len(with_cov))
     width = 0.27
     for i, name in enumerate("xyz"):
         values = [1000 * float(k.sigma_world_m[i]) for k in with_cov if k.sigma_world_m is not None]
         bars.bar(x + (i - 1) * width, values, width, color=AXIS_COLOURS[i], label=f"σ {name}")
     for j, k in enumerate(with_cov):
-        if k.sigma_world_m is not None and float(k.sigma_world_m.max()) < ANCHOR_SIGMA_M:
+        if k.marker_id in anchors:
             bars.annotate("anchor\n≈ 0", (j, 0), xytext=(0, 3), textcoords="offset points", ha="center", fontsize=8)
     bars.set_xticks(x, [str(k.marker_id) for k in with_cov])
     bars.set_xlabel("marker id")
@@ -221,8 +222,10 @@ def markers_figure(
     bars.set_title("in the last map, along world x, y, z (relative to the graph's anchor)", fontsize=11)
     bars.grid(True, axis="y", alpha=0.3)
     bars.legend(fontsize=9)
-    cmap = _colours(len(sigma))
-    for s, colour in zip(sigma, cmap, strict=True):
+    # the anchor's ~0 would stretch the log axis over decades nobody needs: it is named in the title instead
+    shown = [s for s in sigma if s.marker_id not in anchors]
+    cmap = _colours(len(shown))
+    for s, colour in zip(shown, cmap, strict=True):
         t = _seconds(s.stamps_ns, t0_ns)
         over.plot(t, 1000 * s.sigma_m.max(axis=1), "-", color=colour, lw=1.2, label=str(s.marker_id))
         over.annotate(
@@ -237,9 +240,10 @@ def markers_figure(
     over.set_yscale("log")
     over.set_xlabel("time since the flight's start (s)")
     over.set_ylabel("largest position 1-σ (mm, log)")
-    over.set_title("over the flight, each map", fontsize=11)
+    left_out = f" (anchor {', '.join(map(str, sorted(anchors)))} left out)" if anchors else ""
+    over.set_title(f"over the flight, each map{left_out}", fontsize=11)
     over.grid(True, which="both", alpha=0.3)
-    over.legend(title="marker", fontsize=8, ncols=2 if len(sigma) > 8 else 1)
+    over.legend(title="marker", fontsize=8, ncols=2 if len(shown) > 8 else 1)
     fig.suptitle(title, fontsize=12)
     return fig
 
