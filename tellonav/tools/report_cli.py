@@ -10,6 +10,8 @@ log's ``/sim/ground_truth``, else the directory's ``truth.csv``; the comparison 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import itertools
 import math
 import sys
 from dataclasses import dataclass
@@ -118,12 +120,10 @@ def _read_records(inputs: Inputs) -> Any:
     from tellonav.log.reader import open_log
     from tellonav.tools.report import REPORT_TOPICS, collect
 
-    messages = []
-    for path in (inputs.main, inputs.control):
-        if path is not None:
-            with open_log(path) as log:
-                messages += list(log.messages(REPORT_TOPICS))
-    return collect(messages, str(inputs.main))
+    # streamed, not listed: a long flight's video would otherwise sit in memory only for its stamps
+    with contextlib.ExitStack() as stack:
+        logs = [stack.enter_context(open_log(p)) for p in (inputs.main, inputs.control) if p is not None]
+        return collect(itertools.chain.from_iterable(log.messages(REPORT_TOPICS) for log in logs), str(inputs.main))
 
 
 def _truth(args: argparse.Namespace, inputs: Inputs, counts: dict[str, int]) -> Loaded | None:
