@@ -188,6 +188,13 @@ def _truth_in_world(ev: Any, truth_m: np.ndarray) -> np.ndarray:
     return np.asarray((truth_m - t) @ R / s)
 
 
+def _on_log_clock(truth: Any, stamps_ns: Any) -> Any:
+    """``truth`` restamped on the log's clock (``stamps_ns``), so the video grows it with its pictures."""
+    from tellonav.tools.trajectory import Trajectory
+
+    return Trajectory(stamps_ns, truth.positions_m, truth.quat_xyzw, truth.source, truth.notes)
+
+
 def run(args: argparse.Namespace) -> int:
     from tellonav.tools import report_plots as plots
     from tellonav.tools.report import flight_span_ns, heading_errors_rad, markers_from_course
@@ -243,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
     truth_stamps = None
     if truth_traj is not None:
         truth_world = truth_traj.positions_m if ev is None else _truth_in_world(ev, truth_traj.positions_m)
-        truth_stamps = truth_traj.stamps_ns - (0 if ev is None else round(ev.offset_s * NS_PER_S))
+        # on the log's clock: truth time = log time + offset (the one found, else the one given)
+        truth_stamps = truth_traj.stamps_ns - round((args.offset if ev is None else ev.offset_s) * NS_PER_S)
     save(
         plots.trajectory_figure(
             est_traj.positions_m if est_traj is not None else None,
@@ -318,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
         overlay = (
             PathOverlay(est_traj, truth_stamps, truth_world, "SLAM estimate")
             if est_traj is not None
-            else PathOverlay(truth_traj, None, None, "truth")
+            else PathOverlay(_on_log_clock(truth_traj, truth_stamps), None, None, "truth")
         )
         video = write_video(
             inputs.main,
