@@ -16,6 +16,7 @@ REJECTION_REASONS: dict[str, str] = {
     "waiting_for_views": "new marker held back: its IPPE candidate is not yet confirmed by enough views",
     "ambiguous_flip": "new marker held back: enough views, but both IPPE candidates still fit them",
     "not_on_floor": "new marker held back (floor): neither IPPE candidate lies flat on the floor",
+    "edge_on": "new marker held back: no IPPE candidate fits its corners in front of the camera (seen edge-on)",
     "reprojection": "mapped marker left out of a frame: PnP reprojection above max_reprojection_px",
     "size_mismatch": "detection's marker size differs from the mapped marker's",
     "suspect_flip": "mapped marker re-initialised: a keyframe or suspect_frames frames in a row reprojected it badly",

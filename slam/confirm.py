@@ -14,6 +14,12 @@ every view (a small viewpoint change moves the wrong one little) the marker wait
 ``ambiguity_ratio`` win. Candidates within ``confirm_angle_deg`` of each other, or whose rival
 reprojects worse than ``max_reprojection_px``, are not ambiguous and enter at once.
 
+Only a candidate that FITS its view enters (``fits``: every corner in front of the camera, reprojection
+within ``max_reprojection_px``, the rule mapped markers are held to). A marker seen nearly edge-on has
+noisy corners no square explains; IPPE then returns poses that miss them by tens of pixels, even behind
+the camera, where the graph's corner factors have no Jacobian (gtsam's cheirality case): the marker's six
+degrees of freedom would be free and iSAM2's system indeterminate. Such a marker waits for a better view.
+
 Frames: ``internal`` is the estimator's graph frame; the map holds ``internal_T_marker``.
 """
 
@@ -27,8 +33,9 @@ import numpy as np
 
 from slam.config import EstimatorConfig
 from slam.projection import tilt_rad
-from slam.types import MarkerDetection
+from slam.types import MarkerDetection, PoseCandidate
 from tellonav.geometry import Transform
+from tellonav.markers import marker_corners
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,10 +111,14 @@ class Confirmation:
             if d.marker_id in markers:  # anchor or prior-map marker: its pose is known
                 added.append((d, markers[d.marker_id]))
                 continue
+            if not any(self.fits(c, d.size_m) for c in d.candidates):
+                rejected.append((d.marker_id, "edge_on"))
+                continue
             poses = [internal_T_cam * c.cam_T_marker for c in d.candidates]
             chosen: Transform | None = None
             if cfg.floor:
-                tilts = [tilt_rad(p.R[:, 2]) for p in poses]
+                fit = [self.fits(c, d.size_m) for c in d.candidates]
+                tilts = [tilt_rad(p.R[:, 2]) if ok else math.inf for p, ok in zip(poses, fit, strict=True)]
                 i = int(np.argmin(tilts))
                 if tilts[i] <= math.radians(cfg.floor_tolerance_deg):
                     chosen = poses[i]
@@ -121,6 +132,13 @@ class Confirmation:
                 added.append((d, chosen))
                 self._views.pop(d.marker_id, None)
         return NewMarkers(tuple(added), tuple(rejected))
+
+    def fits(self, candidate: PoseCandidate, size_m: float) -> bool:
+        """Whether a new marker may enter with this IPPE candidate: its corners in front of the camera
+        and reprojected within ``max_reprojection_px`` (see the module: an edge-on view's misfit)."""
+        if candidate.reprojection_error_px > self.config.max_reprojection_px:
+            return False
+        return bool(np.all(candidate.cam_T_marker.apply(marker_corners(size_m))[:, 2] > 0))
 
     def settle(self, view: View, markers: Mapping[int, Transform], sigma_px: float) -> Transform:
         """The candidate of ``view`` to map when no further view will come (a single photo): the one
@@ -180,7 +198,7 @@ class Confirmation:
         and the reason it waits."""
         cfg = self.config
         errs = [c.reprojection_error_px for c in d.candidates]
-        keep = [j for j, e in enumerate(errs) if j == 0 or e <= cfg.max_reprojection_px]
+        keep = [j for j, c in enumerate(d.candidates) if self.fits(c, d.size_m)]
         poses, errs = [poses[j] for j in keep], [errs[j] for j in keep]
         tol_rad = math.radians(cfg.confirm_angle_deg)
         if len(poses) == 1 or poses[0].angle_to(poses[1]) < tol_rad:
