@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from tellonav.geometry import Transform
 from tellonav.log import FlightLogWriter
 from tellonav.messages import GroundTruth
 
-REPO = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 120
 
 pytestmark = pytest.mark.process

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 LOG = REPO / "tellonav" / "log"
 PURE = ["decode.py", "records.py", "scan.py", "damage.py", "summary.py", "topics.py"]
 # Files, sockets, threads, processes and clocks live at the edges (writer, reader, recovery, cli). (mmap

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pypdfium2 as pdfium
 import pytest
+from conftest import REPO
 
 from tellonav import cli
 from tellonav.course import parse_marker_types
@@ -34,7 +35,6 @@ from tellonav.tools.printing import (
     marker_bits,
 )
 
-REPO = Path(__file__).resolve().parents[1]
 DPI = 300
 MM_PER_PX = 25.4 / DPI
 TOLERANCE_MM = 0.5

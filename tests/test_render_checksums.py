@@ -6,17 +6,16 @@ from __future__ import annotations
 
 import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course
 from tellonav.geometry import Transform
 from tellonav.sim.render import Renderer, RenderOptions
 
-REPO = Path(__file__).resolve().parents[1]
 CAMERA = load_camera(REPO / "config/cameras/tello.yaml")
 
 # Body poses (x, y, z, yaw in degrees) inside each course's room, with markers in view.

@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import REPO
 
 from tellonav.camera import CameraModel, load_camera
 from tellonav.course import load_course
 from tellonav.geometry import Transform
 from tellonav.markers import marker_corners
 from tellonav.sim.render import Renderer, RenderOptions
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import REPO
 
 from tellonav.camera import CameraModel, load_camera
 from tellonav.course import Course, CourseMarker, Room
@@ -16,7 +16,6 @@ from tellonav.geometry import Transform, rot_x, rot_y, rot_z
 from tellonav.markers import marker_corners, marker_image
 from tellonav.sim.render import Renderer, RenderOptions, pixel_rays
 
-REPO = Path(__file__).resolve().parents[1]
 MARKER_ID = 7
 SIZE_M = 0.0957
 # Marker 7 lies at the world origin, face up (+z); the room is a small box around it.

@@ -19,9 +19,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from conftest import free_udp_port, stop_process
+from conftest import REPO, free_udp_port, stop_process
 
-REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
 CLIENT = textwrap.dedent(

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import math
 import re
-from pathlib import Path
 
 import pytest
+from conftest import REPO
 
 from tellonav.course import load_course
 from tellonav.sim.drone import DroneConfig, SimTello
 from tellonav.sim.physics import FlightMode
 
-REPO = Path(__file__).resolve().parents[1]
 S = 1_000_000_000
 TICK = 20_000_000  # the server's loop is finer; 20 ms is enough for protocol timing
 

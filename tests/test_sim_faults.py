@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import socket
 import time
-from pathlib import Path
 
 import pytest
+from conftest import REPO
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course
@@ -14,7 +14,6 @@ from tellonav.errors import ConfigError
 from tellonav.sim.faults import FaultConfig, FaultInjector, parse_loss
 from tellonav.sim.server import SimConfig, SimServer
 
-REPO = Path(__file__).resolve().parents[1]
 N = 5000
 
 

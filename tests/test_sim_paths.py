@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course
@@ -21,8 +22,6 @@ from tellonav.sim.flightplan import (
     visible_markers,
 )
 from tellonav.sim.scripted import CommandEvent, FrameEvent, ScriptedFlight, StateEvent
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize(

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import socket
 import time
-from pathlib import Path
 
 import av
 import cv2
 import pytest
+from conftest import REPO
 
 from tellonav.camera import load_camera
 from tellonav.cli import build_parser, main
@@ -18,7 +18,6 @@ from tellonav.messages import GroundTruth, LinkObserver
 from tellonav.sim import cli as sim_cli
 from tellonav.sim.server import SimConfig, SimServer
 
-REPO = Path(__file__).resolve().parents[1]
 COURSE = load_course(REPO / "config/courses/walls.yaml")
 CAMERA = load_camera(REPO / "config/cameras/tello.yaml")
 

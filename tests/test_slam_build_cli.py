@@ -10,14 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_tellonav
+from conftest import REPO, run_tellonav
 
 from slam.export import read_aruco, read_fiducials, read_tagslam
 from slam.mapfile import load_map
 from tellonav.cli import main
 from tellonav.geometry import Transform
-
-REPO = Path(__file__).resolve().parents[1]
 
 RASPICAM_YAML = """image_width: 1280
 image_height: 960

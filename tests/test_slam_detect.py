@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import need_testdata
+from conftest import REPO, need_testdata
 
 from slam.detect import (
     DetectorConfig,
@@ -28,7 +28,6 @@ from tellonav.errors import ConfigError, InputError
 from tellonav.markers import marker_corners, marker_image
 from tellonav.sim.render import Renderer, RenderOptions
 
-REPO = Path(__file__).resolve().parents[1]
 CAM = load_camera(REPO / "config/cameras/tello.yaml")
 DICT = "DICT_7X7_100"
 

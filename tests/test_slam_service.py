@@ -12,15 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_tcp_port, free_udp_port
+from conftest import REPO, free_tcp_port, free_udp_port
 from rendered import render_walls_log
 
 from slam import wire
 from tellonav.bus import BusConfig, open_session
 from tellonav.geometry import Transform
 from tellonav.log.reader import open_log
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def tellonav(*args: str, **kw) -> subprocess.Popen:

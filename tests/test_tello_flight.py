@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import collections
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
-from conftest import free_udp_port
+from conftest import REPO, free_udp_port
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course
@@ -18,7 +17,6 @@ from tellonav.sim.faults import FaultConfig
 from tellonav.sim.server import SimConfig, SimServer
 from tellonav.tello.link import Tello, TelloConfig
 
-REPO = Path(__file__).resolve().parents[1]
 MOVEMENTS = ("takeoff", "land", "up", "down", "forward", "back", "left", "right", "cw", "ccw", "go", "flip")
 
 

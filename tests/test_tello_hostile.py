@@ -41,7 +41,6 @@ from tellonav.tello.video import (
     VideoReceiver,
 )
 
-REPO = Path(__file__).resolve().parents[1]
 G = 9.80665
 
 

@@ -10,17 +10,14 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
-from conftest import free_udp_port
+from conftest import REPO, free_udp_port
 from fakes import REAL_STATE_13, REAL_STATE_20, FakeDrone, Reply, default_script
 
 from tellonav.errors import ConfigError, TelloTimeout
 from tellonav.messages import CommandRecord, LinkObserver, TelloState
 from tellonav.tello.link import Tello, TelloConfig
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def config_for(drone: FakeDrone, **kw) -> TelloConfig:

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
-from conftest import free_udp_port
+from conftest import REPO, free_udp_port
 
 from tellonav.camera import load_camera
 from tellonav.course import load_course
 from tellonav.errors import TelloTimeout
 from tellonav.sim import server as sim_server
 from tellonav.tello.link import Tello, TelloConfig
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _sim(address: str, **kw) -> sim_server.SimServer:
