@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from enum import Enum
 from typing import Any
 
 from tellonav.errors import DecodeError
@@ -21,6 +22,17 @@ def finite(v: float | None) -> float | None:
 def pose_json(pose: Transform) -> dict[str, list[float]]:
     """``{"position_m": [x, y, z], "orientation_xyzw": [x, y, z, w]}``."""
     return {"position_m": [float(v) for v in pose.t], "orientation_xyzw": [float(v) for v in pose.quat_xyzw()]}
+
+
+def fields(obj: object, spec: str) -> dict[str, Any]:
+    """The JSON object of the attributes of ``obj`` that ``spec`` names, in its order: ``"a b key=attr"``
+    (``key=attr``: attribute ``attr`` under ``key``); an Enum by its value, anything else as it is."""
+    out: dict[str, Any] = {}
+    for item in spec.split():
+        key, _, attr = item.partition("=")
+        value = getattr(obj, attr or key)
+        out[key] = value.value if isinstance(value, Enum) else value
+    return out
 
 
 def dump(obj: dict[str, Any]) -> bytes:

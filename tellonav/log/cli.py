@@ -15,6 +15,7 @@ from pathlib import Path
 
 from tellonav.cliargs import add_command
 from tellonav.errors import LogError
+from tellonav.jsonwire import fields
 from tellonav.log.reader import open_log
 from tellonav.log.recovery import Recovery, recover_log
 from tellonav.log.summary import RECOVERY_NOTE_KEY, Bound, Damage, LogSummary
@@ -158,59 +159,21 @@ def format_summary(s: LogSummary) -> str:
 
 
 def damage_json(d: Damage) -> dict[str, object]:
-    return {
-        "what": d.what,
-        "offset": d.offset,
-        "length": d.length,
-        "reason": d.reason,
-        "chunks": d.chunks,
-        "lost_messages": d.lost_messages,
-        "lost_messages_min": d.lost_messages_min,
-        "messages_bound": d.messages_bound.value,
-        "lost_start_ns": d.lost_start_ns,
-        "lost_end_ns": d.lost_end_ns,
-        "lost_seconds": d.lost_s,
-        "span_bound": d.span_bound.value,
-        "evidence": d.evidence,
-    }
+    return fields(d, "what offset length reason chunks lost_messages lost_messages_min messages_bound lost_start_ns "
+                  "lost_end_ns lost_seconds=lost_s span_bound evidence")  # fmt: skip
 
 
 def summary_json(s: LogSummary) -> dict[str, object]:
     return {
-        "path": s.path,
-        "library": s.library,
-        "closed_cleanly": s.closed_cleanly,
-        "writer_finished": s.writer_finished,
-        "damaged": s.damaged,
-        "damaged_chunks": s.damaged_chunks,
-        "lost_messages": s.lost_messages,
-        "lost_messages_min": s.lost_messages_min,
-        "lost_messages_bound": s.lost_messages_bound.value,
-        "lost_seconds": s.lost_s,
-        "lost_seconds_bound": s.lost_s_bound.value,
-        "orphaned_messages": s.orphaned_messages,
-        "incomplete_tail_bytes": s.incomplete_tail_bytes,
+        **fields(s, "path library closed_cleanly writer_finished damaged damaged_chunks lost_messages "
+                 "lost_messages_min lost_messages_bound lost_seconds=lost_s lost_seconds_bound=lost_s_bound "
+                 "orphaned_messages incomplete_tail_bytes"),
         "damage": [damage_json(d) for d in s.damage],
-        "recovered_messages": s.recovered_messages,
-        "message_count": s.message_count,
-        "start_ns": s.start_ns,
-        "end_ns": s.end_ns,
-        "duration_s": s.duration_s,
-        "chunk_count": s.chunk_count,
-        "file_size_bytes": s.file_size_bytes,
-        "channels": [
-            {
-                "topic": c.topic,
-                "message_count": c.message_count,
-                "message_encoding": c.message_encoding,
-                "schema_name": c.schema_name,
-                "schema_encoding": c.schema_encoding,
-            }
-            for c in s.channels
-        ],
+        **fields(s, "recovered_messages message_count start_ns end_ns duration_s chunk_count file_size_bytes"),
+        "channels": [fields(c, "topic message_count message_encoding schema_name schema_encoding") for c in s.channels],
         "metadata": list(s.metadata_names),
         "attachments": list(s.attachment_names),
-    }
+    }  # fmt: skip
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -34,6 +34,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from tellonav.closing import Closing
 from tellonav.errors import LogError
 from tellonav.geometry import Transform
+from tellonav.jsonwire import fields
 from tellonav.log import topics
 from tellonav.messages import AccessUnit, CommandRecord, GroundTruth, LinkObserver, TelloState, state_to_dict
 
@@ -75,14 +76,7 @@ def state_to_json(state: TelloState) -> dict[str, Any]:
 
 
 def command_to_json(record: CommandRecord) -> dict[str, Any]:
-    return {
-        "command": record.command,
-        "sent_ns": record.sent_ns,
-        "reply": record.reply,
-        "reply_ns": record.reply_ns,
-        "outcome": str(record.outcome.value),
-        "attempt": record.attempt,
-    }
+    return fields(record, "command sent_ns reply reply_ns outcome attempt")
 
 
 @dataclasses.dataclass(frozen=True)
