@@ -40,24 +40,8 @@ class Flight:
 def record(course: str, path: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> Path:
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        cmd = [
-            sys.executable,
-            "-m",
-            "tellonav.cli",
-            "sim",
-            "record",
-            "--course",
-            course,
-            "--path",
-            path,
-            "--seed",
-            str(seed),
-            "--out",
-            str(out),
-            "--quiet",
-            *extra,
-        ]
-        subprocess.run(cmd, check=True, cwd=REPO)
+        cmd = ["sim", "record", "--course", course, "--path", path, "--seed", str(seed), "--out", str(out), "--quiet"]
+        subprocess.run([sys.executable, "-m", "tellonav.cli", *cmd, *extra], check=True, cwd=REPO)
     return out
 
 

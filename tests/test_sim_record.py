@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_tellonav
 
 from tellonav.course import load_course
 from tellonav.log import open_log
@@ -25,29 +24,10 @@ waypoints:
 
 
 def _sim_record(repo: Path, path_file: Path, out: Path, seed: int) -> None:
-    res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tellonav.cli",
-            "sim",
-            "record",
-            "--course",
-            str(repo / "config/courses/rect13.yaml"),
-            "--path",
-            str(path_file),
-            "--camera",
-            str(repo / "config/cameras/tello.yaml"),
-            "--out",
-            str(out),
-            "--seed",
-            str(seed),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    res = run_tellonav(
+        "sim", "record", "--course", repo / "config/courses/rect13.yaml", "--path", path_file,
+        "--camera", repo / "config/cameras/tello.yaml", "--out", out, "--seed", str(seed), timeout_s=300,
+    )  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert "x real time" in res.stdout
 
