@@ -465,38 +465,29 @@ def test_reply_classification_never_raises(reply: str, command: str) -> None:
     assert isinstance(p.is_repeat_safe(reply), bool)
 
 
-@pytest.mark.parametrize(
-    ("parser", "reply"),
-    [
-        (p.parse_int, "9" * 400),  # was OverflowError
-        (p.parse_int, str(2**31)),
-        (p.parse_quantity, "9" * 400),  # was Quantity(inf, inf)
-        (p.parse_height_m, "9" * 400 + "dm"),  # was inf
-        (p.parse_height_m, "1001dm"),
-        (p.parse_tof_m, "100001mm"),
-        (p.parse_baro_m, "20001"),
-        (p.parse_temperature_c, "9" * 400 + "~1C"),  # was (inf, 1)
-        (p.parse_temperature_c, "-51~60C"),
-        (p.parse_temperature_c, "58~151C"),
-        (p.parse_speed_mps, "-1.0"),
-        (p.parse_speed_mps, "5001.0"),
-        (p.parse_duration_s, "-1s"),
-        (p.parse_duration_s, "1000001s"),
-        (p.parse_fraction, "\u0668\u0667"),  # Arabic-Indic 87: float() reads it
-        (p.parse_attitude_rad, "pitch:nan;roll:0;yaw:0;"),  # was NaN
-        (p.parse_attitude_rad, "pitch:inf;roll:0;yaw:0;"),
-        (p.parse_attitude_rad, "pitch:1e400;roll:0;yaw:0;"),
-        (p.parse_attitude_rad, "pitch:181;roll:0;yaw:0;"),
-        (p.parse_attitude_rad, "pitch:1;pitch:2;roll:0;yaw:0;"),
-        (p.parse_acceleration_mps2, "agx:16001;agy:0;agz:0;"),
-        (p.parse_acceleration_mps2, "agx:1_0;agy:0;agz:0;"),
-        (p.parse_key_values, "a:1;" * 100),  # longer than any reply
-        (p.parse_key_values, ":1;"),
-        (p.parse_sdk_version, ""),
-        (p.parse_sdk_version, "\x00\x01"),
-        (p.parse_sdk_version, "2" * 100),
+# Each parser with the replies it must refuse ("was": what it returned or raised before issue 8).
+ABSURD_REPLIES = {
+    p.parse_int: ["9" * 400, str(2**31)],  # was OverflowError
+    p.parse_quantity: ["9" * 400],  # was Quantity(inf, inf)
+    p.parse_height_m: ["9" * 400 + "dm", "1001dm"],  # was inf
+    p.parse_tof_m: ["100001mm"],
+    p.parse_baro_m: ["20001"],
+    p.parse_temperature_c: ["9" * 400 + "~1C", "-51~60C", "58~151C"],  # was (inf, 1)
+    p.parse_speed_mps: ["-1.0", "5001.0"],
+    p.parse_duration_s: ["-1s", "1000001s"],
+    p.parse_fraction: ["\u0668\u0667"],  # Arabic-Indic 87: float() reads it
+    p.parse_attitude_rad: [
+        "pitch:nan;roll:0;yaw:0;",  # was NaN
+        "pitch:inf;roll:0;yaw:0;", "pitch:1e400;roll:0;yaw:0;", "pitch:181;roll:0;yaw:0;",
+        "pitch:1;pitch:2;roll:0;yaw:0;",
     ],
-)
+    p.parse_acceleration_mps2: ["agx:16001;agy:0;agz:0;", "agx:1_0;agy:0;agz:0;"],
+    p.parse_key_values: ["a:1;" * 100, ":1;"],  # longer than any reply
+    p.parse_sdk_version: ["", "\x00\x01", "2" * 100],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(("parser", "reply"), [(f, r) for f, replies in ABSURD_REPLIES.items() for r in replies])
 def test_absurd_replies_raise_reply_parse_error(parser, reply: str) -> None:
     with pytest.raises(ReplyParseError):
         parser(reply)

@@ -49,21 +49,18 @@ def test_read_replies_convert_to_si() -> None:
     assert accel == pytest.approx((54 * 9.80665e-3, -28 * 9.80665e-3, 1004 * 9.80665e-3))
 
 
-@pytest.mark.parametrize(
-    ("parser", "reply"),
-    [
-        (p.parse_height_m, "ok"),
-        (p.parse_height_m, "15s"),
-        (p.parse_tof_m, "58~62C"),
-        (p.parse_fraction, "101"),
-        (p.parse_fraction, "abc"),
-        (p.parse_duration_s, "11dm"),
-        (p.parse_temperature_c, "11s"),
-        (p.parse_int, "9.5"),
-        (p.parse_attitude_rad, "pitch:3;roll:1;"),
-        (p.parse_attitude_rad, "pitch3;roll:1;yaw:2"),
-    ],
-)
+BAD_READ_REPLIES = {
+    p.parse_height_m: ["ok", "15s"],
+    p.parse_tof_m: ["58~62C"],
+    p.parse_fraction: ["101", "abc"],
+    p.parse_duration_s: ["11dm"],
+    p.parse_temperature_c: ["11s"],
+    p.parse_int: ["9.5"],
+    p.parse_attitude_rad: ["pitch:3;roll:1;", "pitch3;roll:1;yaw:2"],
+}
+
+
+@pytest.mark.parametrize(("parser", "reply"), [(f, r) for f, replies in BAD_READ_REPLIES.items() for r in replies])
 def test_bad_read_replies_raise(parser, reply: str) -> None:
     with pytest.raises(ReplyParseError):
         parser(reply)
