@@ -11,11 +11,11 @@ graph is built in (the estimator's internal frame). Cam optical, metres, radians
 
 from __future__ import annotations
 
-import cv2
 import gtsam
 import gtsam_unstable
 import numpy as np
 
+from slam.projection import undistort_px
 from tellonav.camera import CameraModel
 from tellonav.geometry import Transform, adjoint
 from tellonav.markers import marker_corners
@@ -70,8 +70,7 @@ class GraphCamera:
         c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
         if self.exact:
             return c
-        cam = self.camera
-        return cv2.undistortPoints(c.reshape(-1, 1, 2), cam.K, cam.D, P=cam.K).reshape(-1, 2)
+        return undistort_px(self.camera, c, to_pixels=True)
 
 
 def corner_noise(sigma_px: float, huber_k: float) -> gtsam.noiseModel.Base:

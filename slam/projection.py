@@ -16,6 +16,18 @@ from tellonav.camera import CameraModel
 from tellonav.geometry import Transform
 
 UP = np.array([0.0, 0.0, 1.0])  # world z
+# OpenCV's undistortion stops after 5 iterations by default: with a wide or strongly distorted lens (a k3
+# term, 700 px focal length on 960 x 720) that leaves the image's corners up to 2 px off, while
+# projectPoints, which puts them back, is exact. Iterate until converged (it stops as soon as it is).
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+
+
+def undistort_px(camera: CameraModel, px: np.ndarray, to_pixels: bool = False) -> np.ndarray:
+    """Distorted pixels (N, 2) undistorted through the camera's full OpenCV lens model, converged:
+    normalised image coordinates (x/z, y/z), or undistorted pixels with ``to_pixels``."""
+    pts = np.asarray(px, dtype=np.float64).reshape(-1, 1, 2)
+    new_k = camera.K if to_pixels else None
+    return cv2.undistortPoints(pts, camera.K, camera.D, None, None, new_k, UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
 def projection_jacobian(camera: CameraModel, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
