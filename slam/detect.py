@@ -13,6 +13,12 @@ marker centre (ECOSYSTEM-NOTES), which makes maps 1-3.5 % too large. Each of the
 is re-fitted as a straight line (in undistorted normalised coordinates) through sub-pixel intensity edge
 locations sampled across the edge in the distorted image, and the corners become the intersections of
 adjacent lines. All edges of all markers of a frame are refined at once (``refine_corners_by_edges_batch``).
+
+Border-width correction (``EdgeRefineConfig.ring_bias``, on): a real camera blurs in linear light and
+stores grey levels through a gamma, so a half-way crossing lies on the ink side of the true edge (about
+0.45 sigma of the blur at gamma 2.2) and every outline comes out small. The frame's bias is measured from
+the black border's inner edges, which it moves the other way (``border_bias_cells``), and the outlines
+are widened by it (``widen_outline``); on a picture without the bias (the simulator's) it measures ~0.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from slam.projection import undistort_px
 from slam.types import FrameDetections, MarkerDetection, PoseCandidate
 from tellonav.camera import CameraModel
 from tellonav.config import Range
@@ -144,9 +151,6 @@ def detections_from_corners(
 
 # --- edge refinement --------------------------------------------------------------------------------
 
-# Iterate the undistortion to convergence: the corners are distorted back with cv2.projectPoints, so an
-# unconverged inverse (OpenCV's default is 5 iterations) would bias strongly distorted lenses.
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
 _PROFILE_TAPS = 17  # samples per intensity profile across an edge
 _ZERO3 = np.zeros(3)
 _MIN_SIDE_PX = 12.0  # smaller markers keep ArUco's corners: too few pixels per cell for a profile
@@ -171,6 +175,11 @@ class EdgeRefineConfig:
     min_reach_px: float = 3.5  # an intensity profile reaches at least this far each side of the edge ...
     max_reach_px: float = 8.0  # ... and at most this far
     max_reach_cells: float = 1.5  # ... and at most this many border cells (wins over min_reach_px)
+    # the edges' bias from blur under a gamma, measured from the border's width (``border_bias_cells``)
+    ring_bias: bool = True
+    min_ring_cell_px: float = 5.0  # sides whose cells are less deep than this read no inner edges ...
+    min_ring_samples: int = 12  # ... and fewer edge profiles than this in a frame give no bias
+    max_ring_bias_cells: float = 0.25  # a larger measured bias is cut to this
 
     def __post_init__(self) -> None:
         if (
@@ -183,10 +192,15 @@ class EdgeRefineConfig:
             raise ConfigError(f"edge refinement: bad settings {self}")
 
 
+def _distort(normalised: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Pixels (N, 2) of undistorted normalised image points (N, 2), through the camera's lens."""
+    pts = np.column_stack([normalised, np.ones(len(normalised))]).reshape(-1, 1, 3)
+    px, _ = cv2.projectPoints(pts, _ZERO3, _ZERO3, camera.K, camera.D)
+    return px.reshape(-1, 2)
+
+
 def _undistort(px: np.ndarray, camera: CameraModel) -> np.ndarray:
-    return cv2.undistortPoints(
-        px.reshape(-1, 1, 2).astype(np.float64), camera.K, camera.D, criteria=_UNDISTORT_CRITERIA
-    ).reshape(-1, 2)
+    return undistort_px(camera, px)
 
 
 _NEXT = np.array([1, 2, 3, 0])  # edge i runs from corner i to corner i+1
@@ -194,6 +208,24 @@ _PREV = np.array([3, 0, 1, 2])  # corner i lies on edges i-1 and i
 _TAPS = np.linspace(-1.0, 1.0, _PROFILE_TAPS)
 # distance of each tap gap from the profile's centre: of several crossings, the nearest one wins
 _GAP_DIST = np.abs(np.arange(_PROFILE_TAPS - 1) - 0.5 * (_PROFILE_TAPS - 2))
+
+
+def _crossings(prof: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each profile (rows, taps) crosses half-way between its dark and bright ends (the mean of
+    its first and last third), in tap units (-1..1), the crossing nearest the centre; whether it has a
+    dark-to-bright crossing; and its contrast (bright minus dark)."""
+    third = _PROFILE_TAPS // 3
+    lo = prof[:, :third].mean(axis=1)
+    hi = prof[:, -third:].mean(axis=1)
+    half = 0.5 * (lo + hi)
+    above = prof >= half[:, None]
+    rising = ~above[:, :-1] & above[:, 1:]  # (rows, T-1): dark-to-bright crossings
+    j = np.argmin(np.where(rising, _GAP_DIST, np.inf), axis=1)
+    r_idx = np.arange(prof.shape[0])
+    p0 = prof[r_idx, j]
+    p1 = prof[r_idx, j + 1]
+    frac = np.clip((half - p0) / np.where(p1 > p0, p1 - p0, 1.0), 0.0, 1.0)
+    return _TAPS[j] + frac * (2.0 / (_PROFILE_TAPS - 1)), rising[r_idx, j], hi - lo
 
 
 def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRefineConfig) -> np.ndarray:
@@ -236,19 +268,9 @@ def _edge_pass(gray: np.ndarray, c: np.ndarray, camera: CameraModel, cfg: EdgeRe
     prof = cv2.remap(
         gray, grid.reshape(rows, _PROFILE_TAPS, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     ).astype(np.float32)
-    third = _PROFILE_TAPS // 3
-    lo = prof[:, :third].mean(axis=1)
-    hi = prof[:, -third:].mean(axis=1)
-    half = 0.5 * (lo + hi)
-    above = prof >= half[:, None]
-    rising = ~above[:, :-1] & above[:, 1:]  # (rows, T-1): dark-to-bright crossings
-    j = np.argmin(np.where(rising, _GAP_DIST, np.inf), axis=1)
-    r_idx = np.arange(rows)
-    ok = (hi - lo > cfg.min_contrast) & rising[r_idx, j]
-    p0 = prof[r_idx, j]
-    p1 = prof[r_idx, j + 1]
-    frac = np.clip((half - p0) / np.where(p1 > p0, p1 - p0, 1.0), 0.0, 1.0)
-    o = (_TAPS[j] + frac * (2.0 / (_PROFILE_TAPS - 1))).reshape(m, 4, n_s, 1)
+    o_tap, ok, contrast = _crossings(prof)
+    ok &= contrast > cfg.min_contrast
+    o = o_tap.reshape(m, 4, n_s, 1)
     pts = base + o * step[:, :, 0]  # (m, 4, S, 2)
     und = _undistort(np.concatenate([pts.reshape(rows, 2), c.reshape(-1, 2)]), camera)
     und_c = und[rows:].reshape(m, 4, 2)
@@ -337,6 +359,90 @@ def refine_corners_by_edges(
     return refine_corners_by_edges_batch(gray, np.asarray(corners_px).reshape(1, 4, 2), camera, config)[0]
 
 
+def inner_white_cells(dictionary: str, marker_id: int) -> np.ndarray:
+    """(4, cells - 2) bool: which data cells touch the black border's inner edge along each side, in the
+    side's direction (side i runs from corner i to corner i + 1, TL TR BR BL), white."""
+    d = aruco_dictionary(dictionary)
+    n = int(d.markerSize) + 2
+    bits = cv2.aruco.generateImageMarker(d, int(marker_id), n, borderBits=1) > 127
+    inner = slice(1, n - 1)
+    return np.stack([bits[1, inner], bits[inner, n - 2], bits[n - 2, inner][::-1], bits[inner, 1][::-1]])
+
+
+_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], np.float32)  # TL TR BR BL, x right, y down
+
+
+def border_bias_cells(
+    gray: np.ndarray,
+    corners_px: np.ndarray,
+    inner_white: np.ndarray,
+    camera: CameraModel,
+    cells: int,
+    config: EdgeRefineConfig | None = None,
+) -> float:
+    """How far (in border cells) the frame's outer edges were found inside the true outline: measured
+    from the black border's width, which the same bias narrows by twice as much.
+
+    A camera blurs in linear light and stores grey levels through a gamma (sRGB ~2.2): a blurred edge
+    between ink and paper then crosses half-way between its grey levels on the ink side of the true
+    edge, by about 0.45 sigma of the blur at gamma 2.2. The outer edges of the border (ink to the quiet
+    zone's paper) move inward by it, its inner edges (ink to a white data cell) outward: the border,
+    one cell wide, comes out ``1 - 2 b (1 - 1/cells)`` of the found outline's cells. The inner edges are
+    read where a white data cell touches the border, across the middle of the cell, on sides whose cells
+    are at least ``min_ring_cell_px`` deep; the median over the frame is the bias (one camera,
+    one blur), 0 when fewer than ``min_ring_samples`` profiles have an edge."""
+    cfg = config or EdgeRefineConfig()
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    depth = np.linspace(0.5, 1.5, _PROFILE_TAPS) / cells  # mid-border to mid-cell, in square units
+    along_f = np.array([0.35, 0.5, 0.65])
+    paths = []
+    for k in range(c.shape[0]):
+        if not np.all(np.isfinite(c[k])):
+            continue
+        # a side's profiles run along the two sides next to it: their length sets the cells' size there
+        side_px = np.linalg.norm(c[k] - np.roll(c[k], -1, axis=0), axis=1)
+        across_px = 0.5 * (side_px[_PREV] + side_px[_NEXT])
+        square_to_image = cv2.getPerspectiveTransform(_SQUARE, _undistort(c[k], camera).astype(np.float32))
+        for side in range(4):
+            j = np.nonzero(inner_white[k, side])[0]
+            if j.size == 0 or across_px[side] / cells < cfg.min_ring_cell_px:
+                continue
+            a = ((1 + j[:, None] + along_f[None, :]) / cells).reshape(-1, 1) * np.ones((1, depth.size))
+            b = np.broadcast_to(depth, a.shape)
+            # (x, y) in the square of each side: along it, and inward from it
+            x, y = ((a, b), (1 - b, a), (1 - a, 1 - b), (b, 1 - a))[side]
+            pts = np.stack([x, y], -1).reshape(-1, 1, 2)
+            paths.append(cv2.perspectiveTransform(pts, square_to_image).reshape(-1, 2))
+    if not paths:
+        return 0.0
+    grid = _distort(np.concatenate(paths), camera).reshape(-1, _PROFILE_TAPS, 2).astype(np.float32)
+    prof = cv2.remap(gray, grid, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    o_tap, ok, contrast = _crossings(prof)
+    ok &= contrast > cfg.min_contrast
+    if ok.sum() < cfg.min_ring_samples:
+        return 0.0
+    width = 1.0 + 0.5 * float(np.median(o_tap[ok]))  # the border's width, in the found outline's cells
+    bias = (1.0 - width) / (2.0 * (1.0 - 1.0 / cells))
+    return float(np.clip(bias, -cfg.max_ring_bias_cells, cfg.max_ring_bias_cells))
+
+
+def widen_outline(corners_px: np.ndarray, bias_cells: float, camera: CameraModel, cells: int) -> np.ndarray:
+    """Corners (M, 4, 2) of outlines grown by ``bias_cells`` border cells on every side (in the marker's
+    plane: through the homography of each outline, in undistorted coordinates)."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    if bias_cells == 0.0 or c.shape[0] == 0:
+        return c.copy()
+    e = bias_cells / cells
+    grown = np.array([[-e, -e], [1 + e, -e], [1 + e, 1 + e], [-e, 1 + e]], np.float32).reshape(-1, 1, 2)
+    out = c.copy()
+    for k in range(c.shape[0]):
+        if not np.all(np.isfinite(c[k])):
+            continue
+        square_to_image = cv2.getPerspectiveTransform(_SQUARE, _undistort(c[k], camera).astype(np.float32))
+        out[k] = _distort(cv2.perspectiveTransform(grown, square_to_image).reshape(4, 2), camera)
+    return out
+
+
 class MarkerDetector:
     """ArUco detection + border rule + IPPE candidates. Holds only its OpenCV detector object."""
 
@@ -379,5 +485,10 @@ class MarkerDetector:
             inner = [k for k, v in found.items() if not near_border(v, (w, h), self.config.border_fraction)]
             if inner:
                 refined = refine_corners_by_edges_batch(gray, np.stack([found[k] for k in inner]), camera, self._edge)
+                if self._edge.ring_bias:
+                    white = np.stack([inner_white_cells(self.config.dictionary, k) for k in inner])
+                    cells = self._edge.cells
+                    bias = border_bias_cells(gray, refined, white, camera, cells, self._edge)
+                    refined = widen_outline(refined, bias, camera, cells)
                 found.update(zip(inner, refined, strict=True))
         return detections_from_corners(found, camera, stamp_ns, (w, h), self.config)

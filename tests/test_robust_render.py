@@ -5,6 +5,7 @@ is detected where its true corners project, within a fraction of a pixel."""
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -64,3 +65,36 @@ def test_detected_corners_match_the_projected_truth(dictionary: str) -> None:
         err = np.linalg.norm(d.corners_px - truth, axis=1)
         assert err.max() < 0.3, (d.marker_id, err)
         assert np.sqrt(np.mean(err**2)) < 0.15, (d.marker_id, err)
+
+
+def test_edges_blurred_in_linear_light_and_gamma_encoded_are_found_on_the_true_outline() -> None:
+    """A camera blurs in linear light and stores sRGB-like grey levels: the half-way crossing of every
+    edge then lies on the ink side, the outline shrinks (0.3-0.4 px here). The detector measures that
+    bias from the border's width (``border_bias_cells``) and widens the outline by it; on a linear
+    picture it measures none and moves nothing."""
+    markers = []
+    for k, (x, y, yaw) in enumerate([(0.25, 0.14, 0.3), (0.35, -0.2, 1.1), (0.05, -0.12, -0.6)]):
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:3, 3] = [x, y, 0.0]
+        markers.append(Marker(k + 1, 0.1, T))
+    scene = make_scene(Room(-1.0, 2.0, -1.5, 1.5, seed=3), markers)
+    world_T_cam = _camera(35.0, 0.45)
+    linear = render_linear(scene, ray_map(LENS, 4), [world_T_cam])
+    cam = CameraModel(LENS.fx, LENS.fy, LENS.cx, LENS.cy, LENS.dist, LENS.width, LENS.height)
+
+    def inward(gamma: float, ring_bias: bool) -> float:
+        img = expose(linear, Sensor(psf_sigma_px=0.7, gamma=gamma), np.random.default_rng(1))
+        det = MarkerDetector(DetectorConfig(marker_size_m=0.1))
+        det._edge = replace(det._edge, ring_bias=ring_bias)
+        out = []
+        for d in det.detect(img, cam, 0).detections:
+            truth = true_corners_px(LENS, world_T_cam, markers[d.marker_id - 1])
+            toward = truth.mean(axis=0) - truth
+            out += list(np.sum((d.corners_px - truth) * toward, axis=1) / np.linalg.norm(toward, axis=1))
+        assert len(out) == 12
+        return float(np.mean(out))
+
+    assert inward(2.2, False) > 0.25  # the bias is there ...
+    assert abs(inward(2.2, True)) < 0.1  # ... and measured away
+    assert abs(inward(1.0, True) - inward(1.0, False)) < 0.03  # a linear picture: nothing to take away

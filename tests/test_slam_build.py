@@ -57,7 +57,10 @@ def test_rendered_folder_builds_the_true_map_and_trajectory(frames_dir: Path, me
     assert s.frames_no_marker == 0 and s.rejected_near_border == {}
     assert s.detections[1] == s.detections[2] == N_VIEWS  # 3 and 4 leave the view in the last frames
     assert min(s.detections[3], s.detections[4]) >= N_VIEWS // 2
-    assert 0.0 < s.reprojection_rms_px < 1.0
+    # isam2: against the trajectory as it stood after each frame; its early frames had only the anchor.
+    # (The texture's markers come from generateImageMarker at 100 px for 6 cells: borders 17 px, 2 % of a
+    # cell wide, which the border-width correction reads as 0.01 cells of bias: 0.96 -> 1.05 px here.)
+    assert 0.0 < s.reprojection_rms_px < (0.5 if method == "batch" else 1.1)
     assert set(s.marker_position_sigma_m) == {1, 2, 3, 4}
     # a frame counts as an observation once the estimator used the marker in it (new ones wait for a clear view)
     assert result.observations[1] == N_VIEWS
