@@ -25,8 +25,9 @@ import json
 import math
 import sys
 import time
+import zlib
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -116,28 +117,32 @@ class Rendered:
     inward: list[float]  # per corner, px (positive: inside the true outline)
 
 
-def render_flight(flight: Flight, variants: list[Variant], rays: dict[tuple[str, int], RayMap]) -> dict[str, Rendered]:
+def render_flight(
+    flight: Flight, variants: list[Variant], rays: dict[tuple[str, int], RayMap], baseline: bool = False
+) -> dict[str, Rendered]:
+    """Every variant's frames, detected; with ``baseline`` also detected without the border-width bias
+    correction (``EdgeRefineConfig.ring_bias``), as ``<variant>/noring``, on the same pictures."""
     from robust.scenes import body_T_cam
 
     bTc = body_T_cam(flight.tilt_down_deg)
     n = int(flight.duration_s * FPS)
     stamps = np.arange(n) / FPS
-    out = {v.name: Rendered([], [], []) for v in variants}
+    out: dict[str, Rendered] = {}
     codecs = {v.name: Codec(v.storage) for v in variants}
-    dets = {}
+    dets: dict[str, list[tuple[str, MarkerDetector, CameraModel]]] = {}
     true_cams: list[np.ndarray] = []
+    cfg = DetectorConfig(
+        dictionary=flight.dictionary, marker_size_m=0.1, sizes_m={m.marker_id: m.size_m for m in flight.scene.markers}
+    )
     for v in variants:
         cam = camera_model(lens_variant(v.lens), bTc)
-        dets[v.name] = (
-            MarkerDetector(
-                DetectorConfig(
-                    dictionary=flight.dictionary,
-                    marker_size_m=0.1,
-                    sizes_m={m.marker_id: m.size_m for m in flight.scene.markers},
-                )
-            ),
-            cam,
-        )
+        dets[v.name] = [(v.name, MarkerDetector(cfg), cam)]
+        if baseline:
+            plain = MarkerDetector(cfg)
+            plain._edge = replace(plain._edge, ring_bias=False)
+            dets[v.name].append((v.name + "/noring", plain, cam))
+        for name, _, _ in dets[v.name]:
+            out[name] = Rendered([], [], [])
     for k, t in enumerate(stamps):
         T_center = flight.body_poses(np.array([t]))[0] @ bTc
         true_cams.append(T_center)
@@ -152,13 +157,15 @@ def render_flight(flight: Flight, variants: list[Variant], rays: dict[tuple[str,
                 )
                 poses = [T @ bTc for T in flight.body_poses(t + np.asarray(sub))]
                 linear[key] = render_linear(flight.scene, rays[(v.lens, v.sensor.supersample)], poses)
-            rng = np.random.default_rng([flight.seed, k, hash(v.name) % 2**31])
+            rng = np.random.default_rng([flight.seed, k, zlib.crc32(v.name.encode())])
             img = expose(linear[key], v.sensor, rng)
             for dec in codecs[v.name].push(img):
-                _detect(out[v.name], dets[v.name], dec, flight, true_cams)
+                for name, det, cam in dets[v.name]:
+                    _detect(out[name], (det, cam), dec, flight, true_cams)
     for v in variants:
         for dec in codecs[v.name].flush():
-            _detect(out[v.name], dets[v.name], dec, flight, true_cams)
+            for name, det, cam in dets[v.name]:
+                _detect(out[name], (det, cam), dec, flight, true_cams)
     return out
 
 
@@ -315,8 +322,8 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
 _RAYS: dict[tuple[str, int], RayMap] = {}
 
 
-def run_flight(job: tuple[str, int, list[str], float]) -> list[dict[str, object]]:
-    kind, seed, names, max_dur = job
+def run_flight(job: tuple[str, int, list[str], float, bool]) -> list[dict[str, object]]:
+    kind, seed, names, max_dur, baseline = job
     variants = [VARIANTS[n] for n in names]
     for v in variants:
         key = (v.lens, v.sensor.supersample)
@@ -324,24 +331,25 @@ def run_flight(job: tuple[str, int, list[str], float]) -> list[dict[str, object]
             _RAYS[key] = ray_map(lens_variant(v.lens), v.sensor.supersample)
     flight = make_flight(kind, seed, max_dur)
     t0 = time.perf_counter()
-    rendered = render_flight(flight, variants, _RAYS)
+    rendered = render_flight(flight, variants, _RAYS, baseline)
     t_render = time.perf_counter() - t0
     tstates = [tello_state(s) for s in states(flight, np.random.default_rng([seed, 7]))]
     rows = []
-    for v in variants:
-        res = run_cell(flight, v, rendered[v.name], tstates)
+    for name, r in rendered.items():
+        v = VARIANTS[name.split("/")[0]]
+        res = run_cell(flight, v, r, tstates)
         row = {
             "kind": kind,
             "seed": seed,
-            "variant": v.name,
-            "frames": len(rendered[v.name].frames),
+            "variant": name,
+            "frames": len(r.frames),
             "speed": flight.path.speed,
             "height": flight.path.height,
             "t_render_s": t_render,
             **res,
         }
         print(
-            f"{kind:10s} seed {seed} {v.name:20s} {row['frames']:4d} fr "
+            f"{kind:10s} seed {seed} {name:20s} {row['frames']:4d} fr "
             f"{flight.path.speed:.2f} m/s h {flight.path.height:.2f}: "
             + " ".join(
                 f"{k} {100 * row[k]:.2f}"
@@ -368,7 +376,7 @@ def table(rows: list[dict[str, object]]) -> tuple[list[str], tuple[str, str, str
     worst = ("", "", "", -1.0)
     cells = sorted(
         {(str(r["kind"]), str(r["variant"])) for r in rows},
-        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1])),
+        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1].split("/")[0]), c[1]),
     )
     for kind, var in cells:
         rs = [r for r in rows if r["kind"] == kind and r["variant"] == var]
@@ -397,12 +405,19 @@ def main() -> int:
     ap.add_argument("--max-duration", type=float, default=20.0, help="seconds of flight at most")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--baseline", action="store_true", help="also each variant without the border-width correction")
+    ap.add_argument("--table", type=Path, default=None, help="only print the table of a --json file")
     args = ap.parse_args()
+    if args.table:
+        lines, worst = table(json.loads(args.table.read_text()))
+        print("\n".join(lines))
+        print(f"\nworst cell (median against its target): {worst[0]} / {worst[1]}: {worst[2]} at {worst[3]:.2f}x")
+        return 0
     names = [n for n in args.variants.split(",") if n]
-    jobs = [
-        (k, s, names, args.max_duration)
-        for k in args.kinds.split(",")
+    jobs = [  # every kind's first seed first: a run cut short still covers every kind
+        (k, s, names, args.max_duration, args.baseline)
         for s in range(args.first_seed, args.first_seed + args.seeds)
+        for k in args.kinds.split(",")
     ]
     t0 = time.perf_counter()
     rows: list[dict[str, object]] = []
@@ -410,9 +425,13 @@ def main() -> int:
         with ProcessPoolExecutor(args.jobs) as ex:
             for rs in ex.map(run_flight, jobs):
                 rows += rs
+                if args.json:  # as they come: a run cut short keeps what it measured
+                    args.json.write_text(json.dumps(rows, indent=1))
     else:
         for j in jobs:
             rows += run_flight(j)
+            if args.json:
+                args.json.write_text(json.dumps(rows, indent=1))
     lines, worst = table(rows)
     print("\nmedian / worst seed; ATE and map in cm\n")
     print("\n".join(lines))
@@ -420,8 +439,6 @@ def main() -> int:
         f"\nworst cell (median against its target): {worst[0]} / {worst[1]}: {worst[2]} at {worst[3]:.2f}x the target"
     )
     print(f"total {time.perf_counter() - t0:.0f} s")
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
     return 0
 
 

@@ -267,11 +267,13 @@ def _marker_at(nrm: np.ndarray, Hinv: np.ndarray, marker: Marker, bits: np.ndarr
     return INK + (PAPER - INK) * white, cls
 
 
-def _render_pose(scene: Scene, cells: Sequence[np.ndarray], rays: RayMap, world_T_cam: np.ndarray) -> np.ndarray:
+def _render_pose(
+    scene: Scene, cells: Sequence[np.ndarray], rays: RayMap, world_T_cam: np.ndarray, room: np.ndarray
+) -> np.ndarray:
     """One pose's linear picture. Each marker: one ray per pixel classifies ink / paper / room; a pixel
     whose 3 x 3 neighbourhood is all one class lies inside that class (cells are convex) and takes its
     value; every other pixel is area-averaged over ``supersample`` x ``supersample`` rays."""
-    img = _room_radiance(scene, rays, world_T_cam)
+    img = room.copy()
     cam_T_world = np.linalg.inv(world_T_cam)
     s = rays.supersample
     h_img, w_img = img.shape
@@ -305,11 +307,13 @@ def _render_pose(scene: Scene, cells: Sequence[np.ndarray], rays: RayMap, world_
 
 
 def render_linear(scene: Scene, rays: RayMap, world_T_cam_sub: Sequence[np.ndarray]) -> np.ndarray:
-    """Linear reflectance (H, W) float32 averaged over the exposure's poses (motion blur)."""
+    """Linear reflectance (H, W) float32 averaged over the exposure's poses (motion blur of the markers;
+    the room, texture nothing measures, is drawn once from the middle pose)."""
     cells = [m.cells() for m in scene.markers]
+    room = _room_radiance(scene, rays, world_T_cam_sub[len(world_T_cam_sub) // 2])
     acc = np.zeros((rays.lens.height, rays.lens.width), np.float64)
     for T in world_T_cam_sub:
-        acc += _render_pose(scene, cells, rays, T)
+        acc += _render_pose(scene, cells, rays, T, room)
     return (acc / len(world_T_cam_sub)).astype(np.float32)
 
 
