@@ -6,7 +6,8 @@ Pure encoding and decoding; no sockets. Every message is one JSON object:
 "world_T_body": {"position_m": [x, y, z], "orientation_xyzw": [qx, qy, qz, qw]}, "world_T_cam": {…},
 "covariance_body": [36], "covariance_cam": [36], "markers_seen": [ids], "keyframe": bool,
 "reprojection_rms_px", "latency_ms"}``. Covariances: row-major 6x6, rotation (rad) then translation (m),
-a right perturbation (in the body / camera frame).
+a right perturbation (in the body / camera frame). ``keyframe``: the frame became a keyframe; the live
+service publishes a pose before the frame's map update decides that, so its poses say false.
 
 ``tellonav/<drone>/map`` — ``{"schema": "tellonav.map", "version": 1, "drone", "map_version",
 "origin_id", "dictionary", "anchored_at_origin", "markers": [{"id", "size_m", "position_m",
