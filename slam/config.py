@@ -63,7 +63,11 @@ class EstimatorConfig:
     velocity_check_frames: int = 90
     floor: bool = False
     floor_z_m: float = 0.0
-    floor_sigma_rad: float = 0.002
+    # How flat a marker lies on the floor (~1 deg: a printed sheet on a real floor), not tighter. The
+    # corners of foreshortened floor markers carry a bias that looks like a small tilt; held to 0.1 deg
+    # (the old 0.002 rad) the marker cannot take it, so it went into the positions and moved the
+    # markers sideways (issue 11). The height factor (floor_sigma_m) is what removes the height drift.
+    floor_sigma_rad: float = 0.0175
     floor_sigma_m: float = 0.002
     anchor_sigma: float = 1e-6  # rad and m: the anchor marker's prior (it defines the frame)
     max_reprojection_px: float = 4.0  # a mapped marker worse than this in PnP is left out of the frame

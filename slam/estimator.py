@@ -132,7 +132,7 @@ class MarkerSlam:
         cfg = self.config
         origin = (self._graph.markers if markers is None else markers).get(cfg.origin_id)
         fixed = cfg.prior_map is not None
-        return world.world_T_internal(cfg.origin_id, cfg.origin_mount, self._graph.anchor_id, origin, fixed)
+        return world.world_T_internal(cfg.origin_id, cfg.origin_mount, self._graph.anchor_id, origin, fixed, cfg.floor)
 
     # --- one frame ---------------------------------------------------------------------------------
     def update(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:

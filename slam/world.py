@@ -22,12 +22,25 @@ def mount_transform(mount: str) -> Transform:
 
 
 def world_T_internal(
-    origin_id: int, mount: str, anchor_id: int | None, internal_T_origin: Transform | None, fixed: bool = False
+    origin_id: int,
+    mount: str,
+    anchor_id: int | None,
+    internal_T_origin: Transform | None,
+    fixed: bool = False,
+    level: bool = False,
 ) -> Transform:
     """The internal frame in ``world``: identity while the origin itself anchors (or nothing does, or a
-    prior map ``fixed`` the world), else the origin's ``internal_T_marker`` turned into the world."""
+    prior map ``fixed`` the world), else the origin's ``internal_T_marker`` turned into the world.
+
+    ``level`` (every marker on the floor, the internal z its normal): the world keeps the internal z and
+    takes only the origin's position and heading. The origin's own estimated tilt is one marker's noise
+    (a degree or so, see ``EstimatorConfig.floor_sigma_rad``); tilting the world by it would lever every
+    height (1 deg is 5 cm at 3 m)."""
     if fixed or anchor_id in (None, origin_id) or internal_T_origin is None:
         return Transform.identity()
+    if level and mount == "floor":
+        x = internal_T_origin.R[:, 0]
+        internal_T_origin = Transform.from_rpy(0.0, 0.0, math.atan2(x[1], x[0]), internal_T_origin.t)
     return mount_transform(mount) * internal_T_origin.inverse()
 
 
