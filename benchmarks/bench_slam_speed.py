@@ -33,7 +33,6 @@ from slam.synthetic import look_at, look_at_path, visible_corners
 from tellonav.camera import load_camera
 from tellonav.course import CourseMarker, load_course
 from tellonav.geometry import Transform
-from tellonav.markers import marker_corners
 from tellonav.sim.render import Renderer, RenderOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,12 +62,7 @@ def rendered_flight(n_frames: int):
         target = centre + np.array([0.25 * math.cos(a), 0.15 * math.sin(2 * a), 0.0])
         pos = centre + np.array([0.3 * math.cos(a + 0.5), -0.5 + 0.2 * math.sin(a), 1.4 + 0.2 * math.sin(3 * a)])
         world_T_cam = look_at(pos, target)
-        cam_T_world = world_T_cam.inverse()
-        truth = {}
-        for m in course.markers:
-            pc = cam_T_world.apply(m.world_T_marker.apply(marker_corners(m.size_m)))
-            if np.all(pc[:, 2] > 0.05):
-                truth[m.marker_id] = cam.project(pc)
+        truth = visible_corners(course, cam, world_T_cam, margin_px=0.0, min_side_px=0.0)
         out.append((renderer.render(world_T_cam, rng), truth))
     return cam, course, out
 

@@ -21,11 +21,11 @@ from slam.detect import (
     refine_corners_by_edges,
     refine_corners_by_edges_batch,
 )
-from slam.synthetic import polyline_path
+from slam.synthetic import polyline_path, visible_corners
 from tellonav.camera import CameraModel, load_camera
 from tellonav.course import load_course
 from tellonav.errors import ConfigError, InputError
-from tellonav.markers import marker_corners, marker_image
+from tellonav.markers import marker_image
 from tellonav.sim.render import Renderer, RenderOptions
 
 CAM = load_camera(REPO / "config/cameras/tello.yaml")
@@ -141,12 +141,7 @@ def renders() -> list[tuple[np.ndarray, dict[int, np.ndarray]]]:
     out = []
     for world_T_body in poses:
         world_T_cam = world_T_body * CAM.body_T_cam
-        cam_T_world = world_T_cam.inverse()
-        truth = {}
-        for m in course.markers:
-            pc = cam_T_world.apply(m.world_T_marker.apply(marker_corners(m.size_m)))
-            if np.all(pc[:, 2] > 0.05):
-                truth[m.marker_id] = CAM.project(pc)
+        truth = visible_corners(course, CAM, world_T_cam, margin_px=0.0, min_side_px=0.0)
         out.append((renderer.render(world_T_cam, rng), truth))
     return out
 
