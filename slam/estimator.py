@@ -76,7 +76,7 @@ class MarkerSlam:
         self._rejections: Counter[tuple[int, str]] = Counter()
         self._reinitialised: list[tuple[int, int]] = []  # (stamp_ns, marker_id)
         self._map_cache: MapEstimate | None = None
-        self._pending: _MapWork | None = None  # the located frame whose map update is still to come
+        self._pending: list[_MapWork] = []  # located frames whose map update is still to come, oldest first
 
     # --- what it has found -------------------------------------------------------------------------
     @property
@@ -142,12 +142,17 @@ class MarkerSlam:
         settled = self.update_map()
         return located if settled is None else settled
 
-    def localise(self, frame: FrameDetections, state: TelloState | None = None) -> PoseEstimate | None:
+    def localise(
+        self, frame: FrameDetections, state: TelloState | None = None, settle: bool = True
+    ) -> PoseEstimate | None:
         """The fast half of ``update``: the frame located against the map as it stands (no gtsam), fused
         with the velocity's prediction; the pose in ``world``, or None. What it means for the map (new
         markers, a keyframe, suspected flips) waits for ``update_map``, which a live caller runs after
-        publishing this pose; a frame's map update still waiting is done first, so frames stay in order."""
-        self._settle()
+        publishing this pose. Map updates still waiting are done first, so frames stay in order, except
+        with ``settle=False`` the newest one: a live caller that found a newer frame waiting localises it
+        before the map update of the one before (never more than one map update waits behind a frame).
+        The motion model goes on from this pose until its map update settles it."""
+        self._settle(keep=0 if settle else 1)
         index = len(self._frames)
         self._frames.append(FrameRecord(frame, state))
         dets = [d for d in frame.detections if d.candidates]
@@ -175,27 +180,38 @@ class MarkerSlam:
         own = location.located
         if own is None:
             return self._track_on_pending(index, dets, up_cam)
-        self._pending = _MapWork(index, tuple(dets), own, prediction, state)
+        self._pending.append(_MapWork(index, tuple(dets), own, prediction, state))
         fused = self._motion.peek(own.internal_T_cam, own.covariance, prediction)
+        self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index)  # until update_map settles it
         used = tuple(sorted(d.marker_id for d in own.used))
         return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, used, False, own.rms_px)
 
     def update_map(self) -> PoseEstimate | None:
-        """The graph's half of ``update`` for the last frame ``localise`` located: suspected flips
-        re-initialised, new markers confirmed, a keyframe (iSAM2) when the frame adds a marker or a new
-        view, and the motion model settled on it. Its pose in ``world`` after that, or None when no
-        frame waits. The map is built from the frame's own pose, not the fused one."""
+        """The graph's half of ``update`` for the frames ``localise`` located since the last call, in
+        order: suspected flips re-initialised, new markers confirmed, a keyframe (iSAM2) when the frame
+        adds a marker or a new view, and the motion model settled on it. The newest one's pose in
+        ``world`` after that, or None when no frame waits. The map is built from each frame's own pose,
+        not the fused one."""
         return self._settle()
 
-    def _settle(self) -> PoseEstimate | None:
-        """``update_map``'s work; what ``localise`` and the map's readers call, to keep frames in order."""
-        work, self._pending = self._pending, None
-        if work is None:
-            return None
-        index, dets, own, prediction, state = work.index, list(work.dets), work.own, work.prediction, work.state
+    def _settle(self, keep: int = 0) -> PoseEstimate | None:
+        """``update_map``'s work on every waiting frame but the newest ``keep``; what ``localise`` and the
+        map's readers call, to keep frames in order. The last settled frame's pose, or None."""
+        settled = None
+        while len(self._pending) > keep:
+            settled = self._settle_one(self._pending.pop(0))
+        return settled
+
+    def _settle_one(self, work: _MapWork) -> PoseEstimate:
+        index, dets, state, prediction = work.index, list(work.dets), work.state, work.prediction
         frame = self._frames[index].detections
         stamp_ns = frame.stamp_ns
         graph = self._graph
+        # A marker the map update of an earlier frame re-initialised after this frame was located no
+        # longer has its variables in the graph: this frame's map update leaves it out. (In order, none is.)
+        own = work.own
+        if any(d.marker_id not in graph.markers for d in own.used):
+            own = replace(own, used=tuple(d for d in own.used if d.marker_id in graph.markers))
         used_ids = {d.marker_id for d in own.used}
         for i in graph.suspects(dets, used_ids):
             self._reinitialise(stamp_ns, i)
@@ -219,7 +235,9 @@ class MarkerSlam:
         used_gens = {i: graph.generation(i) for i in used_ids | {d.marker_id for d, _ in new.added}}
         rec = FrameRecord(frame, state, fused.internal_T_cam, keyframe_index, fused.motion_from, used_gens)
         self._frames[index] = rec
-        self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index)
+        last = self._motion.last
+        if last is None or last.frame_index <= index:  # a newer frame located meanwhile goes on from its own
+            self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index)
         return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, rec.used_ids, keyframe, own.rms_px)
 
     def _track_on_pending(

@@ -153,17 +153,18 @@ class SlamPipeline:
             return StepResult(frame, None, None, self._restart(frame.stamp_ns, e))
         return StepResult(frame, estimate, new_map)
 
-    def localise(self, item: InputFrame) -> StepResult | None:
+    def localise(self, item: InputFrame, settle: bool = True) -> StepResult | None:
         """``step`` up to the pose, for a live caller that publishes it at once and then calls
         ``update_map``: with the isam2 estimator only its fast half (``MarkerSlam.localise``: no gtsam),
-        so the result's map is None; another estimator does its whole update here."""
+        so the result's map is None; another estimator does its whole update here. ``settle=False``: the
+        previous frame's map update, if the caller left it out, waits behind this one."""
         frame = self._frame(item)
         if frame is None:
             return None
         self._stamp_ns = frame.stamp_ns
         try:
             if isinstance(self.estimator, MarkerSlam):
-                estimate = self.estimator.localise(frame, self.state)
+                estimate = self.estimator.localise(frame, self.state, settle)
             else:
                 estimate = self.estimator.update(frame, self.state)
         except Exception as e:  # any estimator failure: see the module docstring

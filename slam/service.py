@@ -150,6 +150,7 @@ class SlamService:
         flight_log: Any | None = None,
         clock_ns: Any = time.monotonic_ns,
         latency_from_stamp: bool = True,
+        newer_frame_waiting: Callable[[int], bool] | None = None,
     ) -> None:
         self.pipeline = pipeline
         self.publisher = publisher
@@ -163,6 +164,9 @@ class SlamService:
         self._last_state: TelloState | None = None
         self._failure: tuple[int, str] | None = None  # (clock_ns, message) of the newest estimator failure
         self._last_status = ""
+        # whether a frame newer than the one of this stamp waits already (live: the driver's newest)
+        self.newer_frame_waiting = newer_frame_waiting or (lambda stamp_ns: False)
+        self._deferred = False  # the last frame's map update waits behind this one
 
     @property
     def last_map(self) -> MapEstimate | None:
@@ -178,10 +182,11 @@ class SlamService:
     def on_frame(self, frame: InputFrame) -> StepResult:
         """One picture: detection and localisation, the pose published at once (its latency ends there),
         then the map's update (iSAM2), the new map, the log and the health: the graph's work waits for
-        no frame, and no frame waits for it but the next. Returns what the frame gave, map and failure
+        no frame, and when a newer frame is already waiting (``newer_frame_waiting``), that one is
+        localised first and this map update done after it. Returns what the frame gave, map and failure
         of both halves included."""
         t0 = self.clock_ns()
-        located = self.pipeline.localise(frame)
+        located = self.pipeline.localise(frame, settle=not self._deferred)
         t1 = self.clock_ns()
         assert located is not None, "on_frame takes pictures"
         latency_ms = ((t1 - frame.stamp_ns) if self.latency_from_stamp else (t1 - t0)) / 1e6
@@ -190,7 +195,11 @@ class SlamService:
         pose = None if est is None else wire.encode_pose(self.drone, est, latency_ms, (t1 - t0) / 1e6)
         if self.publisher and pose is not None:
             self.publisher.pose(pose)
-        update = self.pipeline.update_map() if located.failure is None else MapUpdate(None, None)
+        # A newer frame already waiting goes first and this frame's map update after it (once: the next
+        # frame's map update is done with this one's whatever comes), so it does not wait for iSAM2.
+        defer = located.failure is None and not self._deferred and self.newer_frame_waiting(frame.stamp_ns)
+        self._deferred = defer
+        update = MapUpdate(None, None) if defer or located.failure is not None else self.pipeline.update_map()
         t2 = self.clock_ns()
         result = StepResult(located.detections, est, update.map, located.failure or update.failure)
         if result.failure is not None:
@@ -415,6 +424,17 @@ def live_source(
                 on_skipped(frame.index - last_index - 1)
             last_index = frame.index
             yield InputFrame(frame.stamp_ns, image=frame.image)
+
+
+def newer_frame(tello: Any) -> Callable[[int], bool]:
+    """``SlamService.newer_frame_waiting`` for a connected Tello: its driver holds a decoded picture
+    newer than the frame of that stamp."""
+
+    def waiting(stamp_ns: int) -> bool:
+        latest = tello.frames.latest()
+        return latest is not None and latest.stamp_ns > stamp_ns
+
+    return waiting
 
 
 def replay_source(

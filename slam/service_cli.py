@@ -18,7 +18,7 @@ from slam.cliargs import (
 )
 from slam.estimator import EstimatorConfig
 from slam.pipeline import METHODS, SlamPipeline
-from slam.service import ControllerGuard, SlamPublisher, SlamService, live_source, replay_source
+from slam.service import ControllerGuard, SlamPublisher, SlamService, live_source, newer_frame, replay_source
 from tellonav.bus import DEFAULT_ENDPOINT, open_session, topic
 from tellonav.camera import load_camera
 from tellonav.cliargs import (
@@ -161,6 +161,7 @@ def _run_live(
         guard = None
         if not args.no_guard:
             guard = ControllerGuard(session, args.name, tello.channel.send_no_reply, lambda: tello.state, flight_log)
+        service.newer_frame_waiting = newer_frame(tello)
         try:
             service.run(live_source(tello, stop, on_skipped=service.stats.skip), stop)
         finally:

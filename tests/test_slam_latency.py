@@ -194,9 +194,9 @@ def test_the_service_run_collects_outside_the_frames_and_restores_the_collector(
     seen = []
     localise = pipe.localise
 
-    def watched(item):
+    def watched(item, settle=True):
         seen.append(gc.isenabled())
-        return localise(item)
+        return localise(item, settle)
 
     pipe.localise = watched  # type: ignore[method-assign]
     enabled = gc.isenabled()
@@ -204,3 +204,40 @@ def test_the_service_run_collects_outside_the_frames_and_restores_the_collector(
     service.run(iter([InputFrame(fd.stamp_ns, image=image, detections=fd) for fd, _ in frames]))
     assert seen == [False] * 10 and service.stats.frames == 10
     assert gc.isenabled() == enabled
+
+
+def test_a_newer_frame_waiting_goes_before_the_map_update_of_the_one_before() -> None:
+    """Live, a frame that found a newer one waiting leaves its map update to be done after that one's
+    pose; at most one waits, and the map comes out as it does in order."""
+    course = u9()
+    frames = frames_for(course, floor_path(course, step=0.03), seed=46)
+    in_order = SlamPipeline(CAM, DetectorConfig(dictionary=course.dictionary), EstimatorConfig())
+    pipe = SlamPipeline(CAM, DetectorConfig(dictionary=course.dictionary), EstimatorConfig())
+    publisher = RecordingPublisher()
+    waiting = {fd.stamp_ns for k, (fd, _) in enumerate(frames) if k % 3 == 0}  # a newer frame is there already
+    service = SlamService(pipe, publisher, clock_ns=lambda: 0, newer_frame_waiting=lambda ns: ns in waiting)  # type: ignore[arg-type]
+    order: list[str] = []
+    update_map = pipe.update_map
+
+    def recorded_update_map():
+        order.append("update_map")
+        return update_map()
+
+    pipe.update_map = recorded_update_map  # type: ignore[method-assign]
+    for fd, wTc in frames:
+        for p in (in_order, pipe):
+            p.step(InputFrame(fd.stamp_ns, state=state_for(wTc, fd.stamp_ns)))
+        in_order.step(InputFrame(fd.stamp_ns, detections=fd))
+        service.on_frame(InputFrame(fd.stamp_ns, detections=fd))
+        assert len(pipe.estimator._pending) <= 1  # type: ignore[attr-defined]
+    deferred = sum(1 for k in range(len(frames)) if k % 3 == 0)
+    assert order.count("update_map") == len(frames) - deferred
+    pipe.update_map()
+    poses = [wire.decode_pose(d).estimate for kind, d in publisher.sent if kind == "pose"]
+    truth = {fd.stamp_ns: wTc for fd, wTc in frames}
+    errors = [p.world_T_cam.distance_to(truth[p.stamp_ns]) for p in poses]
+    assert len(poses) > 0.9 * len(frames) and float(np.median(errors)) < 0.01
+    a, b = in_order.current_map(), pipe.current_map()
+    assert a.ids == b.ids and len(a.ids) == len(course.markers)
+    for m in a.markers:
+        assert m.world_T_marker.distance_to(b.marker(m.marker_id).world_T_marker) < 0.01
