@@ -80,6 +80,8 @@ def test_the_floor_world_keeps_the_floor_normal_not_the_origins_own_tilt() -> No
     assert math.degrees(math.atan2(heading.R[1, 0], heading.R[0, 0])) == pytest.approx(0.0, abs=1e-9)
     tilted = world_T_internal(1, "floor", 7, internal_T_origin)
     assert math.degrees(math.acos(tilted.R[2, 2])) == pytest.approx(1.0, abs=1e-6)
-    # a far marker on the floor stays at the floor's height only in the level world
+    # a marker on the floor 3 m away (1.1 m across the origin's x axis) keeps the floor's height only in
+    # the level world; the origin's 1 deg puts it 1.9 cm off
     far = np.array([[5.0, 4.0, 0.001]])
-    assert abs(level.apply(far)[0, 2]) < 1e-9 < 0.05 < abs(tilted.apply(far)[0, 2])
+    assert abs(level.apply(far)[0, 2]) < 1e-9
+    assert abs(tilted.apply(far)[0, 2]) == pytest.approx(1.1 * math.sin(math.radians(1.0)), abs=0.002)
