@@ -58,6 +58,19 @@ class RecordingPublisher:
         return lambda data: self.sent.append((kind, data))
 
 
+def record_map_updates(pipe: SlamPipeline) -> list[str]:
+    """A list that gets "update_map" each time the service calls the pipeline's map update."""
+    order: list[str] = []
+    update_map = pipe.update_map
+
+    def recorded_update_map():
+        order.append("update_map")
+        return update_map()
+
+    pipe.update_map = recorded_update_map  # type: ignore[method-assign]
+    return order
+
+
 def test_a_burst_of_frames_is_skipped_to_the_newest_and_counted_in_health() -> None:
     course = u9()
     frames = frames_for(course, floor_path(course, step=0.03), seed=41)[:40]
@@ -94,14 +107,7 @@ def test_the_pose_goes_out_before_the_map_update_and_the_map_after_it() -> None:
     pipe = SlamPipeline(CAM, DetectorConfig(dictionary=course.dictionary), EstimatorConfig())
     publisher = RecordingPublisher()
     service = SlamService(pipe, publisher, clock_ns=lambda: 0)  # type: ignore[arg-type]
-    order: list[str] = []
-    update_map = pipe.update_map
-
-    def recorded_update_map():
-        order.append("update_map")
-        return update_map()
-
-    pipe.update_map = recorded_update_map  # type: ignore[method-assign]
+    order = record_map_updates(pipe)
     for fd, wTc in frames:
         service.on_state(state_for(wTc, fd.stamp_ns))
         n = len(publisher.sent)
@@ -216,14 +222,7 @@ def test_a_newer_frame_waiting_goes_before_the_map_update_of_the_one_before() ->
     publisher = RecordingPublisher()
     waiting = {fd.stamp_ns for k, (fd, _) in enumerate(frames) if k % 3 == 0}  # a newer frame is there already
     service = SlamService(pipe, publisher, clock_ns=lambda: 0, newer_frame_waiting=lambda ns: ns in waiting)  # type: ignore[arg-type]
-    order: list[str] = []
-    update_map = pipe.update_map
-
-    def recorded_update_map():
-        order.append("update_map")
-        return update_map()
-
-    pipe.update_map = recorded_update_map  # type: ignore[method-assign]
+    order = record_map_updates(pipe)
     for fd, wTc in frames:
         for p in (in_order, pipe):
             p.step(InputFrame(fd.stamp_ns, state=state_for(wTc, fd.stamp_ns)))
