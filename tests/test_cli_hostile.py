@@ -12,6 +12,7 @@ The last test runs a service: ``slam --replay LOG --duration 1e9`` ends with the
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import re
 import shlex
@@ -87,55 +88,79 @@ COMMON_FILES: dict[str, tuple[str | bytes | None, str]] = {
     "missing": (None, ": cannot read the {what}: No such file or directory"),
 }
 
-SPECIFIC_FILES: dict[str, dict[str, tuple[str, str]]] = {
+# Bad files that are one edit of a good file, a row each: kind | name | the text of the good file -> what
+# replaces it (Python string literals) | what the line says after the file's name.
+EDIT_ROWS = r"""
+camera | wrongtype | "camera_matrix: {rows: 3, cols: 3, data:" -> "camera_matrix: hello\nx: {data:" | :4: camera_matrix: expected a list of numbers (got 'hello')
+camera | fx_nan | "[921.17," -> "[.nan," | :4: camera_matrix.data: expected a finite number
+camera | fx_huge | "[921.17," -> "[1.0e+308," | :4: camera_matrix: fx must be a finite number in [1, 100000] px, got 1e+308
+camera | fx_negative | "[921.17," -> "[-921.17," | :4: camera_matrix: focal lengths must be > 0
+camera | cx_outside | "459.9," -> "45990.0," | :4: camera_matrix: cx must be a finite number in [0, 960] px (inside the 960x720 image), got 45990
+camera | width_negative | "image_width: 960" -> "image_width: -5" | :1: image_width: must be a whole number in 0..20000 px, got -5
+camera | width_text | "image_width: 960" -> "image_width: wide" | :1: image_width: expected a whole number (got 'wide')
+camera | dist_huge | "[-0.0335," -> "[1.0e+300," | :6: distortion_coefficients: every coefficient must be a finite number in [-1000, 1000], got 1e+300
+camera | matrix_short | "0.0, 0.0, 1.0]}" -> "0.0, 0.0]}" | :4: camera_matrix: expected 3x3 = 9 numbers, got 8
+camera | tilt_huge | "tilt_down_deg: 10.5" -> "tilt_down_deg: 1.0e+9" | :7: body_T_cam.tilt_down_deg: must be a finite number in [-90, 90] degrees, got 1e+09
+camera | mount_far | "[0.045, 0.0, 0.01]" -> "[450.0, 0.0, 0.01]" | :7: body_T_cam.translation_m: every number must be a finite number in [-1, 1] m, got 450
+course | dupkey | "origin_id: 1\n" -> "origin_id: 1\norigin_id: 2\n" | :6: not valid YAML: duplicate key 'origin_id' (first on line 5)
+course | wrongtype | "markers:\n" -> "markers: 5\nx:\n" | :9: markers: expected a list, got a number
+course | id_text | "{id: 2," -> "{id: two," | :11: markers[1].id: expected a whole number (got 'two')
+course | no_origin | "origin_id: 1\n" -> "" | :1: origin_id: required field is missing
+course | origin_absent | "origin_id: 1\n" -> "origin_id: 7\n" | :5: origin_id: marker 7 is not in
+course | no_room | "room: {min_m" -> "rooms: {min_m" | :1: room: required section is missing
+course | size_1e300 | "marker_size_m: 0.0957" -> "marker_size_m: 1.0e+300" | :4: marker_size_m: must be a finite number in [0.01, 2] m, got 1e+300
+course | size_tiny | "marker_size_m: 0.0957" -> "marker_size_m: 0.001" | :4: marker_size_m: must be a finite number in [0.01, 2] m, got 0.001
+course | size_negative | "[0.5, 0.0, 0.0], rpy" -> "[0.5, 0.0, 0.0], size_m: -0.1, rpy" | :11: markers[1].size_m: must be > 0, got -0.1
+course | size_marker_huge | "[0.5, 0.0, 0.0], rpy" -> "[0.5, 0.0, 0.0], size_m: 1.0e+300, rpy" | :11: markers[1].size_m: must be a finite number in [0.01, 2] m, got 1e+300
+course | position_inf | "[0.5, 0.0, 0.0]" -> "[.inf, 0.0, 0.0]" | :11: markers[1].position_m: expected a finite
+course | outside_room | "[0.5, 0.0, 0.0]" -> "[9.5, 0.0, 0.0]" | :11: markers[1].position_m: [9.5, 0, 0] is outside the room ([-2, -2, 0]..[2, 2, 2.5] m)
+course | below_floor | "[0.5, 0.0, 0.0]" -> "[0.5, 0.0, -3.0]" | :11: markers[1].position_m: [0.5, 0, -3] is outside the room
+course | start_below_floor | "[0.0, -1.0, 0.0], yaw" -> "[0.0, -1.0, -0.5], yaw" | :8: start.position_m: z = -0.5 m is below the floor (z = 0 m)
+course | start_outside | "[0.0, -1.0, 0.0], yaw" -> "[0.0, -7.0, 0.0], yaw" | :8: start.position_m: [0, -7, 0] is outside the room
+course | start_yaw_huge | "yaw_deg: 90}" -> "yaw_deg: 1.0e+300}" | :8: start.yaw_deg: must be a finite number in [-360, 360] degrees, got 1e+300
+course | rpy_nan | "[0, 0, -10]" -> "[0, .nan, -10]" | :11: markers[1].rpy_deg: expected a finite number
+course | quaternion | "rpy_deg: [0, 0, -10]" -> "orientation_xyzw: [0, 0, 0, 3]" | :11: markers[1].orientation_xyzw: quaternion must have unit norm
+course | unknown_type | "{id: 2, position_m" -> "{id: 2, type: spiral, position_m" | :11: marker 2: unknown type 'spiral' (markers[1].type must be one of the target table's: origin, right_sideways, left_sideways, rotate_right_corner_1
+course | type_number | "{id: 2, position_m" -> "{id: 2, type: 7, position_m" | :11: markers[1].type: expected text
+course | room_huge | "max_m: [2.0, 2.0, 2.5]" -> "max_m: [1.0e+308, 2.0, 2.5]" | :7: room.max_m: every number must be a finite number in [-1000, 1000] m, got 1e+308
+course | room_flat | "max_m: [2.0, 2.0, 2.5]" -> "max_m: [2.0, 2.0, 0.01]" | :7: room: the room must be at least 0.5 m on every side, got [4, 4, 0.01] m
+course | room_inverted | "max_m: [2.0, 2.0, 2.5]" -> "max_m: [2.0, -3.0, 2.5]" | :7: room: min_m must be below max_m on every axis
+course | id_outside_dict | "{id: 2," -> "{id: 100," | :11: markers[1].id: id 100 is not in DICT_7X7_100 (0..99)
+course | id_twice | "{id: 2," -> "{id: 1," | :11: markers[1].id: id 1 appears twice
+course | end_absent | "end_id: 50" -> "end_id: 49" | :6: end_id: marker 49 is not in the course
+course | bad_dictionary | "DICT_7X7_100" -> "DICT_99X99_1" | :3: dictionary: unknown dictionary 'DICT_99X99_1'
+map | dupkey | "origin_id: 1\n" -> "origin_id: 1\norigin_id: 1\n" | :5: not valid YAML: duplicate key 'origin_id' (first on line 4)
+map | wrongtype | "markers:\n" -> "markers: {a: 1}\nx:\n" | :5: markers: expected a list, got a mapping
+map | id_outside_dict | "  - id: 2\n" -> "  - id: 100\n" | :11: markers[1].id: id 100 is not in DICT_7X7_100
+map | id_negative | "  - id: 2\n" -> "  - id: -2\n" | :11: markers[1].id: must be >= 0, got -2
+map | origin_outside_dict | "origin_id: 1" -> "origin_id: 5000" | :4: origin_id: id 5000 is not in DICT_7X7_100
+map | size_huge | "size_m: 0.0957\n    position_m: [0.5" -> "size_m: 1.0e+308\n    position_m: [0.5" | :12: markers[1].size_m: must be a finite number in [0.01, 2] m, got 1e+308
+map | size_zero | "size_m: 0.0957\n    position_m: [0.5" -> "size_m: 0.0\n    position_m: [0.5" | :12: markers[1].size_m: must be > 0, got 0.0
+map | position_huge | "[0.5, 0.0, 0.0]" -> "[1.0e+308, 0.0, 0.0]" | :13: markers[1].position_m: every number must be a finite number in [-1000, 1000] m, got 1e+308
+map | position_nan | "[0.5, 0.0, 0.0]" -> "[.nan, 0.0, 0.0]" | :13: markers[1].position_m: expected a finite
+map | quaternion | "[0.0, 0.0, 0.0, 1.0]" -> "[0.0, 0.0, 0.0, 2.0]" | :9: markers[0].orientation_xyzw: must be a unit
+map | wrong_format | "tellonav-map/1" -> "tellonav-map/9" | :1: format: expected 'tellonav-map/1'
+path | wrongtype | "waypoints:\n" -> "waypoints: 5\nx:\n" | :4: waypoints: expected a list, got a number
+path | speed_tiny | "speed_mps: 0.3" -> "speed_mps: 1.0e-300" | :2: speed_mps: must be a finite number in [0.01, 10] m/s, got 1e-300
+path | speed_inf | "speed_mps: 0.3" -> "speed_mps: .inf" | :2: speed_mps: expected a finite number
+path | hold_negative | "hold_s: 0.5" -> "hold_s: -1" | :5: waypoints[0].hold_s: must be a finite number in [0, 1800] s, got -1
+path | hold_huge | "hold_s: 0.5" -> "hold_s: 1.0e+300" | :5: waypoints[0].hold_s: must be a finite number in [0, 1800] s, got 1e+300
+path | position_nan | "[0.5, -0.5, 0.4]" -> "[.nan, -0.5, 0.4]" | :6: waypoints[1].position_m: expected a finite
+path | outside_room | "[0.5, -0.5, 0.4]" -> "[50.0, -0.5, 0.4]" | :6: waypoints[1].position_m: [50.0, -0.5, 0.4] is outside the room
+"""  # noqa: E501
+
+# The other bad files of each kind: name -> (content, what the line says after the file's name).
+OTHER_FILES: dict[str, dict[str, tuple[str, str]]] = {
     "camera": {
         "truncated": (GOOD_CAMERA[: GOOD_CAMERA.index("camera_matrix") + 40], ":4: not valid YAML: expected the"),
         "dupkey": (
             GOOD_CAMERA + "image_width: 640\n",
             ":8: not valid YAML: duplicate key 'image_width' (first on line 1)",
         ),
-        "wrongtype": (
-            _edit("camera", "camera_matrix: {rows: 3, cols: 3, data:", "camera_matrix: hello\nx: {data:"),
-            ":4: camera_matrix: expected a list of numbers (got 'hello')",
-        ),
         "nomatrix": ("image_width: 960\n", ":1: (top level): required field 'camera_matrix' is missing"),
-        "fx_nan": (_edit("camera", "[921.17,", "[.nan,"), ":4: camera_matrix.data: expected a finite number"),
-        "fx_huge": (
-            _edit("camera", "[921.17,", "[1.0e+308,"),
-            ":4: camera_matrix: fx must be a finite number in [1, 100000] px, got 1e+308",
-        ),
         "fx_hugeint": (
             _edit("camera", "[921.17,", f"[{HUGE_INT},"),
             ":4: camera_matrix.data: expected a finite number, got one too large for a float",
-        ),
-        "fx_negative": (_edit("camera", "[921.17,", "[-921.17,"), ":4: camera_matrix: focal lengths must be > 0"),
-        "cx_outside": (
-            _edit("camera", "459.9,", "45990.0,"),
-            ":4: camera_matrix: cx must be a finite number in [0, 960] px (inside the 960x720 image), got 45990",
-        ),
-        "width_negative": (
-            _edit("camera", "image_width: 960", "image_width: -5"),
-            ":1: image_width: must be a whole number in 0..20000 px, got -5",
-        ),
-        "width_text": (
-            _edit("camera", "image_width: 960", "image_width: wide"),
-            ":1: image_width: expected a whole number (got 'wide')",
-        ),
-        "dist_huge": (
-            _edit("camera", "[-0.0335,", "[1.0e+300,"),
-            ":6: distortion_coefficients: every coefficient must be a finite number in [-1000, 1000], got 1e+300",
-        ),
-        "matrix_short": (
-            _edit("camera", "0.0, 0.0, 1.0]}", "0.0, 0.0]}"),
-            ":4: camera_matrix: expected 3x3 = 9 numbers, got 8",
-        ),
-        "tilt_huge": (
-            _edit("camera", "tilt_down_deg: 10.5", "tilt_down_deg: 1.0e+9"),
-            ":7: body_T_cam.tilt_down_deg: must be a finite number in [-90, 90] degrees, got 1e+09",
-        ),
-        "mount_far": (
-            _edit("camera", "[0.045, 0.0, 0.01]", "[450.0, 0.0, 0.01]"),
-            ":7: body_T_cam.translation_m: every number must be a finite number in [-1, 1] m, got 450",
         ),
     },
     "course": {
@@ -143,101 +168,13 @@ SPECIFIC_FILES: dict[str, dict[str, tuple[str, str]]] = {
             GOOD_COURSE[: GOOD_COURSE.index("  - {id: 2") + 20],
             ":11: not valid YAML: expected ',' or '}', but got '<stream end>'",
         ),
-        "dupkey": (
-            _edit("course", "origin_id: 1\n", "origin_id: 1\norigin_id: 2\n"),
-            ":6: not valid YAML: duplicate key 'origin_id' (first on line 5)",
-        ),
-        "wrongtype": (_edit("course", "markers:\n", "markers: 5\nx:\n"), ":9: markers: expected a list, got a number"),
-        "id_text": (_edit("course", "{id: 2,", "{id: two,"), ":11: markers[1].id: expected a whole number (got 'two')"),
-        "no_origin": (_edit("course", "origin_id: 1\n", ""), ":1: origin_id: required field is missing"),
-        "origin_absent": (_edit("course", "origin_id: 1\n", "origin_id: 7\n"), ":5: origin_id: marker 7 is not in"),
-        "no_room": (_edit("course", "room: {min_m", "rooms: {min_m"), ":1: room: required section is missing"),
-        "size_1e300": (
-            _edit("course", "marker_size_m: 0.0957", "marker_size_m: 1.0e+300"),
-            ":4: marker_size_m: must be a finite number in [0.01, 2] m, got 1e+300",
-        ),
-        "size_tiny": (
-            _edit("course", "marker_size_m: 0.0957", "marker_size_m: 0.001"),
-            ":4: marker_size_m: must be a finite number in [0.01, 2] m, got 0.001",
-        ),
-        "size_negative": (
-            _edit("course", "[0.5, 0.0, 0.0], rpy", "[0.5, 0.0, 0.0], size_m: -0.1, rpy"),
-            ":11: markers[1].size_m: must be > 0, got -0.1",
-        ),
-        "size_marker_huge": (
-            _edit("course", "[0.5, 0.0, 0.0], rpy", "[0.5, 0.0, 0.0], size_m: 1.0e+300, rpy"),
-            ":11: markers[1].size_m: must be a finite number in [0.01, 2] m, got 1e+300",
-        ),
-        "position_inf": (
-            _edit("course", "[0.5, 0.0, 0.0]", "[.inf, 0.0, 0.0]"),
-            ":11: markers[1].position_m: expected a finite",
-        ),
         "position_hugeint": (
             _edit("course", "[0.5, 0.0, 0.0]", f"[{HUGE_INT}, 0.0, 0.0]"),
             ":11: markers[1].position_m: expected a finite number, got one too large for a float",
         ),
-        "outside_room": (
-            _edit("course", "[0.5, 0.0, 0.0]", "[9.5, 0.0, 0.0]"),
-            ":11: markers[1].position_m: [9.5, 0, 0] is outside the room ([-2, -2, 0]..[2, 2, 2.5] m)",
-        ),
-        "below_floor": (
-            _edit("course", "[0.5, 0.0, 0.0]", "[0.5, 0.0, -3.0]"),
-            ":11: markers[1].position_m: [0.5, 0, -3] is outside the room",
-        ),
-        "start_below_floor": (
-            _edit("course", "[0.0, -1.0, 0.0], yaw", "[0.0, -1.0, -0.5], yaw"),
-            ":8: start.position_m: z = -0.5 m is below the floor (z = 0 m)",
-        ),
-        "start_outside": (
-            _edit("course", "[0.0, -1.0, 0.0], yaw", "[0.0, -7.0, 0.0], yaw"),
-            ":8: start.position_m: [0, -7, 0] is outside the room",
-        ),
-        "start_yaw_huge": (
-            _edit("course", "yaw_deg: 90}", "yaw_deg: 1.0e+300}"),
-            ":8: start.yaw_deg: must be a finite number in [-360, 360] degrees, got 1e+300",
-        ),
-        "rpy_nan": (
-            _edit("course", "[0, 0, -10]", "[0, .nan, -10]"),
-            ":11: markers[1].rpy_deg: expected a finite number",
-        ),
-        "quaternion": (
-            _edit("course", "rpy_deg: [0, 0, -10]", "orientation_xyzw: [0, 0, 0, 3]"),
-            ":11: markers[1].orientation_xyzw: quaternion must have unit norm",
-        ),
-        "unknown_type": (
-            _edit("course", "{id: 2, position_m", "{id: 2, type: spiral, position_m"),
-            ":11: marker 2: unknown type 'spiral' (markers[1].type must be one of the target table's: origin, "
-            "right_sideways, left_sideways, rotate_right_corner_1",
-        ),
-        "type_number": (
-            _edit("course", "{id: 2, position_m", "{id: 2, type: 7, position_m"),
-            ":11: markers[1].type: expected text",
-        ),
-        "room_huge": (
-            _edit("course", "max_m: [2.0, 2.0, 2.5]", "max_m: [1.0e+308, 2.0, 2.5]"),
-            ":7: room.max_m: every number must be a finite number in [-1000, 1000] m, got 1e+308",
-        ),
-        "room_flat": (
-            _edit("course", "max_m: [2.0, 2.0, 2.5]", "max_m: [2.0, 2.0, 0.01]"),
-            ":7: room: the room must be at least 0.5 m on every side, got [4, 4, 0.01] m",
-        ),
-        "room_inverted": (
-            _edit("course", "max_m: [2.0, 2.0, 2.5]", "max_m: [2.0, -3.0, 2.5]"),
-            ":7: room: min_m must be below max_m on every axis",
-        ),
-        "id_outside_dict": (
-            _edit("course", "{id: 2,", "{id: 100,"),
-            ":11: markers[1].id: id 100 is not in DICT_7X7_100 (0..99)",
-        ),
-        "id_twice": (_edit("course", "{id: 2,", "{id: 1,"), ":11: markers[1].id: id 1 appears twice"),
-        "end_absent": (_edit("course", "end_id: 50", "end_id: 49"), ":6: end_id: marker 49 is not in the course"),
         "no_markers": (
             GOOD_COURSE[: GOOD_COURSE.index("markers:")] + "markers: []\n",
             ":9: markers: a course needs at least one marker",
-        ),
-        "bad_dictionary": (
-            _edit("course", "DICT_7X7_100", "DICT_99X99_1"),
-            ":3: dictionary: unknown dictionary 'DICT_99X99_1'",
         ),
     },
     "map": {
@@ -245,84 +182,34 @@ SPECIFIC_FILES: dict[str, dict[str, tuple[str, str]]] = {
             GOOD_MAP[: GOOD_MAP.index("  - id: 2") + 30],
             ":11: markers[1].position_m: required field is missing",
         ),
-        "dupkey": (
-            _edit("map", "origin_id: 1\n", "origin_id: 1\norigin_id: 1\n"),
-            ":5: not valid YAML: duplicate key 'origin_id' (first on line 4)",
-        ),
-        "wrongtype": (
-            _edit("map", "markers:\n", "markers: {a: 1}\nx:\n"),
-            ":5: markers: expected a list, got a mapping",
-        ),
         "no_markers": (GOOD_MAP[: GOOD_MAP.index("markers:")], ":1: markers: required list is missing"),
-        "id_outside_dict": (
-            _edit("map", "  - id: 2\n", "  - id: 100\n"),
-            ":11: markers[1].id: id 100 is not in DICT_7X7_100",
-        ),
-        "id_negative": (_edit("map", "  - id: 2\n", "  - id: -2\n"), ":11: markers[1].id: must be >= 0, got -2"),
-        "origin_outside_dict": (
-            _edit("map", "origin_id: 1", "origin_id: 5000"),
-            ":4: origin_id: id 5000 is not in DICT_7X7_100",
-        ),
-        "size_huge": (
-            _edit("map", "size_m: 0.0957\n    position_m: [0.5", "size_m: 1.0e+308\n    position_m: [0.5"),
-            ":12: markers[1].size_m: must be a finite number in [0.01, 2] m, got 1e+308",
-        ),
-        "size_zero": (
-            _edit("map", "size_m: 0.0957\n    position_m: [0.5", "size_m: 0.0\n    position_m: [0.5"),
-            ":12: markers[1].size_m: must be > 0, got 0.0",
-        ),
-        "position_huge": (
-            _edit("map", "[0.5, 0.0, 0.0]", "[1.0e+308, 0.0, 0.0]"),
-            ":13: markers[1].position_m: every number must be a finite number in [-1000, 1000] m, got 1e+308",
-        ),
-        "position_nan": (
-            _edit("map", "[0.5, 0.0, 0.0]", "[.nan, 0.0, 0.0]"),
-            ":13: markers[1].position_m: expected a finite",
-        ),
         "covariance_huge": (
             _edit("map", f"covariance: {_COV}\n  - id: 2", f"covariance: [{', '.join(['1.0e+300'] * 36)}]\n  - id: 2"),
             ":10: markers[0].covariance: every number must be a finite number in [-1e+12, 1e+12], got 1e+300",
         ),
-        "quaternion": (
-            _edit("map", "[0.0, 0.0, 0.0, 1.0]", "[0.0, 0.0, 0.0, 2.0]"),
-            ":9: markers[0].orientation_xyzw: must be a unit",
-        ),
-        "wrong_format": (_edit("map", "tellonav-map/1", "tellonav-map/9"), ":1: format: expected 'tellonav-map/1'"),
     },
     "path": {
         "truncated": (GOOD_PATH[:-12], ":6: not valid YAML: expected the node content"),
         "dupkey": (GOOD_PATH + "speed_mps: 0.5\n", ":7: not valid YAML: duplicate key 'speed_mps' (first on line 2)"),
-        "wrongtype": (
-            _edit("path", "waypoints:\n", "waypoints: 5\nx:\n"),
-            ":4: waypoints: expected a list, got a number",
-        ),
-        "speed_tiny": (
-            _edit("path", "speed_mps: 0.3", "speed_mps: 1.0e-300"),
-            ":2: speed_mps: must be a finite number in [0.01, 10] m/s, got 1e-300",
-        ),
-        "speed_inf": (_edit("path", "speed_mps: 0.3", "speed_mps: .inf"), ":2: speed_mps: expected a finite number"),
-        "hold_negative": (
-            _edit("path", "hold_s: 0.5", "hold_s: -1"),
-            ":5: waypoints[0].hold_s: must be a finite number in [0, 1800] s, got -1",
-        ),
-        "hold_huge": (
-            _edit("path", "hold_s: 0.5", "hold_s: 1.0e+300"),
-            ":5: waypoints[0].hold_s: must be a finite number in [0, 1800] s, got 1e+300",
-        ),
-        "position_nan": (
-            _edit("path", "[0.5, -0.5, 0.4]", "[.nan, -0.5, 0.4]"),
-            ":6: waypoints[1].position_m: expected a finite",
-        ),
-        "outside_room": (
-            _edit("path", "[0.5, -0.5, 0.4]", "[50.0, -0.5, 0.4]"),
-            ":6: waypoints[1].position_m: [50.0, -0.5, 0.4] is outside the room",
-        ),
         "no_waypoints": (
             GOOD_PATH[: GOOD_PATH.index("waypoints:")] + "waypoints: []\n",
             ":4: waypoints: a path needs at least one waypoint",
         ),
     },
 }
+
+
+def _specific_files() -> dict[str, dict[str, tuple[str, str]]]:
+    """Every kind's bad files: OTHER_FILES and the edits of EDIT_ROWS."""
+    files = {kind: dict(others) for kind, others in OTHER_FILES.items()}
+    for line in EDIT_ROWS.strip().splitlines():
+        kind, name, edit, expect = line.split(" | ", 3)
+        old, new = (ast.literal_eval(text) for text in edit.split(" -> "))
+        files[kind][name] = (_edit(kind, old, new), expect)
+    return files
+
+
+SPECIFIC_FILES = _specific_files()
 
 # The command each kind of file is handed to (the file's path goes last), and others that read it too,
 # which get the classes of ALSO_CLASSES.
