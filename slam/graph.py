@@ -22,7 +22,7 @@ sees it: the anchor and a prior map's markers from the start, graph markers as t
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import gtsam
@@ -36,6 +36,8 @@ from tellonav.camera import CameraModel
 from tellonav.geometry import Transform
 from tellonav.markers import marker_corners
 from tellonav.messages import TelloState
+
+_SETTLE_STEPS = 3  # extra iSAM2 steps a keyframe gets before a misfitting marker is taken for a flip
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,21 +266,42 @@ class MarkerGraph:
         self, k: int, used: Sequence[MarkerDetection], new: Sequence[tuple[MarkerDetection, Transform]]
     ) -> list[int]:
         """After keyframe k's update: the markers whose corners it reprojects worse than
-        ``max_reprojection_px`` while another marker fits (flips that got in)."""
+        ``max_reprojection_px`` while another marker fits (flips that got in).
+
+        A keyframe that closes a loop moves the whole loop, and iSAM2's one Gauss-Newton step per update
+        leaves that unfinished: the marker where the drift meets the closure still misfits, and taking it
+        for a flip cut the loop open again (a floor loop's online map 13 cm off instead of 2). So before
+        a marker is judged, iSAM2 gets up to ``_SETTLE_STEPS`` more steps (only when one misfits)."""
         observed = {d.marker_id: d for d in used} | {d.marker_id: d for d, _ in new}
         if len(observed) < 2:
             return []
+        thr = self.config.max_reprojection_px
+        for step in range(_SETTLE_STEPS + 1):
+            rms = self._keyframe_rms_px(k, observed)
+            if all(r <= thr for r in rms.values()) or step == _SETTLE_STEPS:
+                break
+            self._isam.update()
+            self._observed_by_again(observed)
+        if not any(r <= thr for r in rms.values()):
+            return []
+        return [i for i, r in rms.items() if r > thr and self._may_reinitialise(i) and i in self.in_graph]
+
+    def _keyframe_rms_px(self, k: int, observed: Mapping[int, MarkerDetection]) -> dict[int, float]:
+        """Each observed marker's RMS reprojection (px) from keyframe k, both as iSAM2 now has them."""
         cam_T_internal = factors.from_pose3(self._isam.calculateEstimatePose3(factors.keyframe_key(k))).inverse()
-        rms = {
+        return {
             i: marker_rms_px(
                 self.camera, cam_T_internal, self.estimate(i).apply(marker_corners(d.size_m)), d.corners_px
             )
             for i, d in observed.items()
         }
-        thr = self.config.max_reprojection_px
-        if not any(r <= thr for r in rms.values()):
-            return []
-        return [i for i, r in rms.items() if r > thr and self._may_reinitialise(i) and i in self.in_graph]
+
+    def _observed_by_again(self, ids: Iterable[int]) -> None:
+        # the keyframe's markers as localisation sees them, after the extra steps
+        for i in ids:
+            if i in self.in_graph:
+                self.markers[i] = self.estimate(i)
+        self.version += 1
 
     def suspects(self, dets: Sequence[MarkerDetection], used_ids: set[int]) -> list[int]:
         """Count the consecutive frames each mapped marker fails reprojection; the ones it has failed
