@@ -40,6 +40,7 @@ from robust.scenes import FPS, KINDS, Flight, lens_variant, make_flight, states
 
 from slam.config import EstimatorConfig
 from slam.detect import DetectorConfig, MarkerDetector
+from slam.estimator import MarkerSlam
 from slam.inputs import InputFrame
 from slam.pipeline import SlamPipeline
 from slam.types import FrameDetections, MapEstimate, MarkerEstimate
@@ -187,10 +188,11 @@ def _detect(r: Rendered, det_cam, img: np.ndarray, flight: Flight, true_cams: li
         r.inward.extend(np.sum(e * toward, axis=1).tolist())
 
 
-def world_of_estimate(flight: Flight) -> np.ndarray:
+def world_of_estimate(flight: Flight, origin_id: int = 1) -> np.ndarray:
     """``estworld_T_room``: the estimator's world is the origin marker's frame (floor), turned 90 deg about
-    its x for a wall origin (``--origin-mount wall``: world z the marker's up)."""
-    m1 = next(m for m in flight.scene.markers if m.marker_id == 1).world_T_marker
+    its x for a wall origin (``--origin-mount wall``: world z the marker's up); while the origin is not
+    mapped, the marker that anchored it (``origin_id``) stands in, with the same mount."""
+    m1 = next(m for m in flight.scene.markers if m.marker_id == origin_id).world_T_marker
     if flight.origin_mount == "wall":
         turn = np.eye(4)
         turn[:3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
@@ -261,13 +263,10 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
     from robust.scenes import body_T_cam
 
     cam = camera_model(lens_variant(variant.lens), body_T_cam(flight.tilt_down_deg))
-    W = world_of_estimate(flight)
     stamps = np.arange(len(r.frames)) / FPS
-    truth_cams = [W @ T @ body_T_cam(flight.tilt_down_deg) for T in flight.body_poses(stamps)]
-    truth = {f.stamp_ns: T[:3, 3] for f, T in zip(r.frames, truth_cams, strict=True)}
-    true_T = {m.marker_id: W @ m.world_T_marker for m in flight.scene.markers}
     det_cfg = DetectorConfig(dictionary=flight.dictionary)
     res: dict[str, float] = {}
+    at_origin: dict[int, bool] = {}  # per online pose: given in the origin's world (else the anchor's)
 
     def feed(pipe: SlamPipeline) -> dict[int, np.ndarray]:
         online: dict[int, np.ndarray] = {}
@@ -279,17 +278,34 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
             step = pipe.step(InputFrame(f.stamp_ns, detections=f))
             if step is not None and step.estimate is not None:
                 online[f.stamp_ns] = step.estimate.world_T_cam.t
+                est = pipe.estimator
+                at_origin[f.stamp_ns] = isinstance(est, MarkerSlam) and est.anchored_at_origin()
         return online
 
     est_cfg = EstimatorConfig(dictionary=flight.dictionary, origin_mount=flight.origin_mount)
     t0 = time.perf_counter()
     pipe = SlamPipeline(cam, det_cfg, est_cfg, maps=True)
     online = feed(pipe)
+    # the world the estimator ends in: the origin's, or (origin never mapped) its anchor's; online
+    # poses given in the other world (before the origin was mapped) are left out of the online ATE
+    final_at_origin = pipe.current_map().anchored_at_origin
+    anchor = getattr(pipe.estimator, "anchor_id", None)
+    W = world_of_estimate(flight, 1 if final_at_origin or anchor is None else int(anchor))
+    res["origin_mapped"] = float(final_at_origin)
+    online = {k: v for k, v in online.items() if at_origin.get(k) == final_at_origin}
+    truth_cams = [W @ T @ body_T_cam(flight.tilt_down_deg) for T in flight.body_poses(stamps)]
+    truth = {f.stamp_ns: T[:3, 3] for f, T in zip(r.frames, truth_cams, strict=True)}
+    true_T = {m.marker_id: W @ m.world_T_marker for m in flight.scene.markers}
     res["online_ate"] = ate(online, truth)
     res["online_map"] = map_error(pipe.current_map(), true_T)
     res["localised"] = len(online) / max(1, sum(1 for f in r.frames if f.detections))
     res["corner_sigma_est"] = float(pipe.estimator.corner_sigma_px or math.nan)
     res["failures"] = len(pipe.failures)
+    res["mapped_online"] = len(pipe.current_map().markers)
+    held: dict[str, int] = {}
+    for (_, reason), n in pipe.estimator.rejections.items():
+        held[reason] = held.get(reason, 0) + n
+    res["rejections"] = held  # type: ignore[assignment]  # frames per reason, over all markers
     try:
         bmap, btraj = pipe.batch_optimize(frame_covariances=False)
         res["batch_ate"] = ate({p.stamp_ns: p.world_T_cam.t for p in btraj}, truth)
@@ -310,7 +326,7 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
     res["truemap_ate"] = ate(feed(tm), truth)
     # (b) the map from the true poses
     tp = map_from_true_poses(r.frames, truth_cams, cam)
-    errs = [np.linalg.norm(tp[i][:3, 3] - true_T[i][:3, 3]) for i in tp if i in true_T and i != 1]
+    errs = [np.linalg.norm(tp[i][:3, 3] - true_T[i][:3, 3]) for i in tp if i in true_T]
     res["truepose_map"] = float(np.mean(errs)) if errs else math.nan
     e = np.array(r.corner_err).reshape(-1, 2) if r.corner_err else np.zeros((0, 2))
     res["corner_rms_px"] = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else math.nan
