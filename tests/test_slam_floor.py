@@ -23,6 +23,7 @@ from slam.world import world_T_internal
 from tellonav.camera import load_camera
 from tellonav.course import load_course
 from tellonav.geometry import Transform
+from tellonav.messages import TelloState
 
 ROOT = Path(__file__).resolve().parents[1]
 CAM = load_camera(ROOT / "config/cameras/tello.yaml")
@@ -85,3 +86,30 @@ def test_the_floor_world_keeps_the_floor_normal_not_the_origins_own_tilt() -> No
     far = np.array([[5.0, 4.0, 0.001]])
     assert abs(level.apply(far)[0, 2]) < 1e-9
     assert abs(tilted.apply(far)[0, 2]) == pytest.approx(1.1 * math.sin(math.radians(1.0)), abs=0.002)
+
+
+def test_a_loop_closure_is_not_taken_for_a_flip() -> None:
+    """loop16 round and back past marker 1, 1.5 px noise on the biased corners, the old 0.1 deg floor
+    prior (where it showed): the keyframe that sees marker 1 again leaves marker 16 misfitting after
+    iSAM2's one step, and before the extra steps marker 16 was re-initialised as a flip there."""
+    course = load_course(ROOT / "config/courses/loop16.yaml")
+    legs = np.array([[0, -1.2], [0, 1.4], [-0.6, 2.4], [1.4, 2.4], [2.4, 1.0], [2.4, 0], [1.0, 0], [0, -1.0], [0, 0.6]])
+    bodies = polyline_path(legs, 0.4, 0.03)
+    rng = np.random.default_rng(4)
+    cfg = DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m)
+    slam = MarkerSlam(CAM, EstimatorConfig(floor=True, floor_sigma_rad=0.002))
+    dt_s = 0.033
+    for i, world_T_body in enumerate(bodies):
+        world_T_cam = world_T_body * CAM.body_T_cam
+        corners = {k: foreshortened(v, 0.2) for k, v in visible_corners(course, CAM, world_T_cam, rng, 1.5).items()}
+        # the state a Tello would send: attitude, and the body's velocity by central differences
+        a, b = bodies[max(i - 1, 0)].t, bodies[min(i + 1, len(bodies) - 1)].t
+        steps = min(i + 1, len(bodies) - 1) - max(i - 1, 0)
+        v_world = (b - a) / (steps * dt_s) if steps else np.zeros(3)
+        roll, pitch, yaw = world_T_body.rpy()
+        v_body = tuple(float(x) for x in world_T_body.R.T @ v_world)
+        stamp = (i + 1) * 33_000_000
+        state = TelloState(stamp, "2.0", roll, pitch, yaw, v_body, (0, 0, 9.81), 0.0, 0.0, 0.0, 1.0, 0.0, 20, 25)
+        slam.update(detections_from_corners(corners, CAM, stamp, (CAM.width, CAM.height), cfg), state)
+    assert 16 not in {i for _, i in slam.reinitialised}
+    assert 16 in slam.current_map().ids
