@@ -37,7 +37,7 @@ import av
 from tellonav.errors import WorkerFailed
 from tellonav.h264 import nal_type
 from tellonav.messages import AccessUnit, LinkObserver, VideoFrame
-from tellonav.tello.udp import bind_udp
+from tellonav.tello.udp import bind_udp, datagrams, wait_newer
 
 log = logging.getLogger(__name__)
 
@@ -396,15 +396,10 @@ class VideoReceiver:
 
     def wait_frame(self, after_index: int = -1, timeout_s: float = 1.0) -> VideoFrame | None:
         """The newest frame whose index is > ``after_index``, waiting up to ``timeout_s``; None on timeout."""
-        deadline = time.monotonic() + timeout_s
         with self._lock:
-            while self._latest is None or self._latest.index <= after_index:
-                self._raise_if_failed()
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._frame_cv.wait(min(left, 0.1))
-            return self._latest
+            return wait_newer(
+                self._frame_cv, lambda: self._latest, lambda f: f.index > after_index, timeout_s, self._raise_if_failed
+            )
 
     def stats(self) -> VideoStats:
         with self._lock:
@@ -455,11 +450,7 @@ class VideoReceiver:
 
     def _receive_loop(self) -> None:
         # recvfrom's OSError (a socket failure or close) leaves through _guard; nothing else ends the loop.
-        while not self._stop.is_set():
-            try:
-                payload, addr = self._sock.recvfrom(65536)
-            except TimeoutError:
-                continue
+        for payload, addr in datagrams(self._sock, self._stop, 65536):
             try:
                 self._receive(payload, addr[0], self._clock())
             except Exception as e:
