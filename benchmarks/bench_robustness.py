@@ -386,8 +386,8 @@ def table(rows: list[dict[str, object]]) -> tuple[list[str], tuple[str, str, str
     """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
     lines = [
         "| kind | variant | seeds | online ATE | online map | batch ATE | batch map | true-map ATE | true-pose map "
-        "| corner RMS / inward px | sigma est px |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| corner RMS / inward px | sigma est px | mapped |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     worst = ("", "", "", -1.0)
     cells = sorted(
@@ -408,7 +408,12 @@ def table(rows: list[dict[str, object]]) -> tuple[list[str], tuple[str, str, str
         cr = np.nanmedian([float(r["corner_rms_px"]) for r in rs])
         ci = np.nanmedian([float(r["corner_inward_px"]) for r in rs])
         se = np.nanmedian([float(r["corner_sigma_est"]) for r in rs])
-        lines.append(f"| {kind} | {var} | {len(rs)} | " + " | ".join(parts) + f" | {cr:.3f} / {ci:+.3f} | {se:.2f} |")
+        mapped = np.nanmedian([float(r.get("mapped", math.nan)) for r in rs])  # of the markers detected
+        lines.append(
+            f"| {kind} | {var} | {len(rs)} | "
+            + " | ".join(parts)
+            + f" | {cr:.3f} / {ci:+.3f} | {se:.2f} | {mapped:.0%} |"
+        )
     return lines, worst
 
 

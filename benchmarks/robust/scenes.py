@@ -7,7 +7,7 @@ whole dm/s, as the real drone's SDK rounds them). Kinds:
 * ``floor_loop``: 16 floor markers round a rectangle in a 3 x 4 m room, flown round once along the line;
 * ``corridor``: up to 30 floor markers in a line (spacing 0.5-1.0 m: one or two markers in view at the
   widest), flown once to the end;
-* ``walls``: 12 markers on the walls of a 3 x 4 m room at 0.4-1.2 m, the camera turned to the wall;
+* ``walls``: 12 markers on the walls of a 3 x 4 m room, the camera turned to the wall from 1.2-1.35 m;
 * ``mixed``: a floor loop of markers 6-15 cm across, AprilTag 36h11.
 
 Every seed draws the layout, the marker ids' rotations, the speed (0.15-0.8 m/s), the height (0.3-1 m),
@@ -200,12 +200,14 @@ def make_flight(kind: str, seed: int, max_duration_s: float = 30.0) -> Flight:
         ids = [1, *rng.choice(np.arange(2, 80), 11, replace=False).tolist()]
         slots = []  # (wall, along) : 2 on each 3 m wall, 4 on each 4 m wall
         for wall, n_on, span in (("y0", 2, 3.0), ("x1", 4, 4.0), ("y1", 2, 3.0), ("x0", 4, 4.0)):
-            for a in (np.arange(n_on) + 0.5) / n_on * span:
-                slots.append((wall, float(a + rng.normal(0, 0.1))))
-        d = float(rng.uniform(0.9, 1.2))  # distance flown from the walls
+            for a in 0.6 + np.arange(n_on) * (span - 1.2) / (n_on - 1):  # 0.6 m from the corners, even
+                slots.append((wall, float(a + rng.normal(0, 0.05))))
+        # flown 1.2-1.35 m from the walls: a 10 cm marker is 65-75 px, the view +-0.65 m of wall, and some
+        # marker is always in it (nearer, the 1.8 m between the 3 m walls' two leave the view empty)
+        d = float(rng.uniform(1.2, 1.35))
         slots[0] = ("y0", d)  # marker 1 straight ahead of the start
         for mid, (wall, a) in zip(ids, slots, strict=True):
-            z = height - 0.18 + float(rng.uniform(-0.25, 0.25))  # in view of a camera 10 deg down at 1 m
+            z = height - 0.25 + float(rng.uniform(-0.25, 0.25))  # in view of a camera 10 deg down at 1.4 m
             # marker z points into the room, y up, x = y cross z
             normal, t = {
                 "y0": ((0.0, 1.0, 0.0), (a, 0.0, z)),
