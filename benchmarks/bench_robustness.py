@@ -29,6 +29,7 @@ import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -259,13 +260,13 @@ def map_from_true_poses(
     return out
 
 
-def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState]) -> dict[str, float]:
+def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState]) -> dict[str, Any]:
     from robust.scenes import body_T_cam
 
     cam = camera_model(lens_variant(variant.lens), body_T_cam(flight.tilt_down_deg))
     stamps = np.arange(len(r.frames)) / FPS
     det_cfg = DetectorConfig(dictionary=flight.dictionary)
-    res: dict[str, float] = {}
+    res: dict[str, Any] = {}
     at_origin: dict[int, bool] = {}  # per online pose: given in the origin's world (else the anchor's)
 
     def feed(pipe: SlamPipeline) -> dict[int, np.ndarray]:
@@ -305,7 +306,7 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
     held: dict[str, int] = {}
     for (_, reason), n in pipe.estimator.rejections.items():
         held[reason] = held.get(reason, 0) + n
-    res["rejections"] = held  # type: ignore[assignment]  # frames per reason, over all markers
+    res["rejections"] = held  # frames per reason, over all markers
     try:
         bmap, btraj = pipe.batch_optimize(frame_covariances=False)
         res["batch_ate"] = ate({p.stamp_ns: p.world_T_cam.t for p in btraj}, truth)
@@ -328,8 +329,8 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
     tp = map_from_true_poses(r.frames, truth_cams, cam)
     errs = [np.linalg.norm(tp[i][:3, 3] - true_T[i][:3, 3]) for i in tp if i in true_T]
     res["truepose_map"] = float(np.mean(errs)) if errs else math.nan
-    e = np.array(r.corner_err).reshape(-1, 2) if r.corner_err else np.zeros((0, 2))
-    res["corner_rms_px"] = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else math.nan
+    err = np.array(r.corner_err).reshape(-1, 2) if r.corner_err else np.zeros((0, 2))
+    res["corner_rms_px"] = float(np.sqrt(np.mean(np.sum(err * err, axis=1)))) if len(err) else math.nan
     res["corner_inward_px"] = float(np.mean(r.inward)) if r.inward else math.nan
     res["t_slam_s"] = time.perf_counter() - t0
     return res
@@ -338,7 +339,7 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
 _RAYS: dict[tuple[str, int], RayMap] = {}
 
 
-def run_flight(job: tuple[str, int, list[str], float, bool]) -> list[dict[str, object]]:
+def run_flight(job: tuple[str, int, list[str], float, bool]) -> list[dict[str, Any]]:
     kind, seed, names, max_dur, baseline = job
     variants = [VARIANTS[n] for n in names]
     for v in variants:
@@ -382,7 +383,7 @@ def run_flight(job: tuple[str, int, list[str], float, bool]) -> list[dict[str, o
 COLS = ("online_ate", "online_map", "batch_ate", "batch_map", "truemap_ate", "truepose_map")
 
 
-def table(rows: list[dict[str, object]]) -> tuple[list[str], tuple[str, str, str, float]]:
+def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, float]]:
     """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
     lines = [
         "| kind | variant | seeds | online ATE | online map | batch ATE | batch map | true-map ATE | true-pose map "
@@ -441,7 +442,7 @@ def main() -> int:
         for k in args.kinds.split(",")
     ]
     t0 = time.perf_counter()
-    rows: list[dict[str, object]] = []
+    rows: list[dict[str, Any]] = []
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as ex:
             for rs in ex.map(run_flight, jobs):

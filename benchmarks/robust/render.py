@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import Any
 
 import cv2
 import numpy as np
@@ -348,8 +349,8 @@ class Codec:
 
     def __init__(self, storage: Storage) -> None:
         self.storage = storage
-        self._enc = None
-        self._dec = None
+        self._enc: Any = None  # av's codec contexts (untyped attributes)
+        self._dec: Any = None
         self._n = 0
 
     def _open(self, w: int, h: int) -> None:
@@ -357,7 +358,7 @@ class Codec:
 
         st = self.storage
         name = "libx264" if st.codec == "h264" else "mpeg4"
-        ctx = av.CodecContext.create(name, "w")
+        ctx: Any = av.CodecContext.create(name, "w")
         ctx.width, ctx.height = w, h
         ctx.pix_fmt = "yuv420p"
         rate = Fraction(st.fps).limit_denominator(1001)

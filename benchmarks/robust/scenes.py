@@ -169,7 +169,14 @@ def make_flight(kind: str, seed: int, max_duration_s: float = 30.0) -> Flight:
         ids = [1, *rng.choice(np.arange(2, 80), 15, replace=False).tolist()]
         jitter = np.vstack([[0.0, 0.0], rng.normal(0, 0.05, (15, 2))])
         markers = [
-            _floor_marker(int(i), float(sz), *(p + j), float(rng.uniform(-math.pi, math.pi)), dictionary)
+            _floor_marker(
+                int(i),
+                float(sz),
+                float(p[0] + j[0]),
+                float(p[1] + j[1]),
+                float(rng.uniform(-math.pi, math.pi)),
+                dictionary,
+            )
             for i, sz, p, j in zip(ids, sizes, at, jitter, strict=True)
         ]
         again = path_pts[0] + (path_pts[1] - path_pts[0]) / np.linalg.norm(path_pts[1] - path_pts[0]) * 0.6
@@ -273,5 +280,6 @@ def states(flight: Flight, rng: np.random.Generator) -> list[TelloLikeState]:
         yaw = math.atan2(R[1, 0], R[0, 0])
         deg = [round(math.degrees(a) + rng.normal(0, 0.2)) for a in (roll, pitch, yaw)]
         vel = tuple(round(10.0 * v) / 10.0 for v in v_body)
-        out.append(TelloLikeState(k * STATE_PERIOD_NS, *(math.radians(d) for d in deg), (vel[0], vel[1], vel[2])))
+        r, p, y = (math.radians(d) for d in deg)
+        out.append(TelloLikeState(k * STATE_PERIOD_NS, r, p, y, (vel[0], vel[1], vel[2])))
     return out
