@@ -36,13 +36,20 @@ def velocity_delta(
 
     The translation is the body velocity (FLU, m/s) rotated into the camera and integrated over ``dt_s``;
     the rotation is predicted as none, with ``rotation_rate_sigma_radps * dt_s`` per axis (the state has
-    no gyro rates, and its whole-degree yaw at 10 Hz is coarser than that). The camera's lever arm
-    (a few cm on a turn of at most a few degrees per frame) is below the noise and ignored."""
+    no gyro rates, and its whole-degree yaw at 10 Hz is coarser than that). Both are the BODY's: the
+    covariance is carried to the camera through the mount's adjoint, so that the camera's lever arm
+    (4 cm ahead of the body's centre on a Tello: 4-6 cm/s sideways in a 1-1.5 rad/s turn, more than the
+    velocity's sigma) moves the camera as the rotation the corners show implies, instead of being a
+    translation error of one sign in every factor of a turn (the robustness matrix's walls: batch
+    4.4 cm without it, 0.5 cm with the lever arm accounted for)."""
     v_cam = body_T_cam.R.T @ np.asarray(velocity_body_mps, dtype=np.float64)
     sr = rotation_rate_sigma_radps * dt_s
     st = velocity_sigma_mps * dt_s
-    cov = np.diag([sr * sr] * 3 + [st * st] * 3)
-    return Transform(np.eye(3), v_cam * dt_s), cov
+    cov_body = np.diag([sr * sr] * 3 + [st * st] * 3)
+    # body0_T_body1 = (I, v dt) seen from the camera: cam0_T_cam1 = cam_T_body body0_T_body1 body_T_cam,
+    # whose mean translation is v_cam dt and whose right perturbation is Ad(cam_T_body) of the body's
+    ad = adjoint(body_T_cam.inverse())
+    return Transform(np.eye(3), v_cam * dt_s), ad @ cov_body @ ad.T
 
 
 def pose_residual(pose: Transform, predicted: Transform) -> np.ndarray:

@@ -16,7 +16,8 @@ from slam.evaluate import ate_rmse
 from slam.localise import Localiser
 from slam.motion import velocity_delta
 from slam.projection import reprojection_px
-from tellonav.geometry import Transform
+from tellonav.camera import body_T_cam_from_tilt
+from tellonav.geometry import Transform, adjoint, rot_z, so3_log
 from tellonav.markers import marker_corners
 
 
@@ -101,7 +102,31 @@ def test_velocity_delta_is_the_body_velocity_in_the_camera():
     # forward in the body is the camera's view direction, tilted down 10.5 deg: mostly +z (optical)
     assert np.allclose(CAM.body_T_cam.R @ delta.t, [0.03, 0.0, 0.0], atol=1e-12)
     assert delta.t[2] > 0.029 and np.allclose(delta.R, np.eye(3))
-    assert np.allclose(np.sqrt(np.diag(cov)), [0.1] * 3 + [0.005] * 3)
+    # the body's covariance (0.1 rad, 5 mm per axis) carried to the camera through the mount's adjoint
+    ad = adjoint(CAM.body_T_cam.inverse())
+    assert np.allclose(cov, ad @ np.diag([0.01] * 3 + [0.005**2] * 3) @ ad.T)
+    assert np.allclose(np.sqrt(np.diag(cov))[:3], 0.1)
+
+
+def test_velocity_delta_expects_the_lever_arm_of_a_turn():
+    """A camera 4 cm ahead of the body's centre, the body turning 0.1 rad about its z in place: the camera
+    moves 4 mm sideways. The factor's covariance takes that move as part of the turn (chi-square: the
+    turn's own 1 sigma), where the same turn with the camera standing still costs more; before, the lever
+    arm was a translation error in every factor of a turn."""
+    body_T_cam = body_T_cam_from_tilt(10.5, (0.04, 0.0, 0.0))
+    _, cov = velocity_delta((0.0, 0.0, 0.0), 0.1, body_T_cam, 0.05, 1.0)
+    turn = Transform(rot_z(0.1), np.zeros(3))
+    cam0_T_cam1 = body_T_cam.inverse() * turn * body_T_cam
+    info = np.linalg.inv(cov)
+
+    def chi2(T: Transform) -> float:
+        xi = np.concatenate([so3_log(T.R), T.t])  # small: the right perturbation to first order
+        return float(xi @ info @ xi)
+
+    assert np.linalg.norm(cam0_T_cam1.t) == pytest.approx(0.04 * 0.1, rel=0.01)
+    assert chi2(cam0_T_cam1) == pytest.approx(1.0, abs=0.01)  # the 0.1 rad turn's own 1 sigma, nothing more
+    # standing still while turning is what is off: (4 mm / 5 mm)^2 more
+    assert chi2(Transform(cam0_T_cam1.R, np.zeros(3))) - chi2(cam0_T_cam1) == pytest.approx(0.64, abs=0.02)
 
 
 def test_the_floor_height_factor_is_the_world_z_of_a_far_marker():
