@@ -39,18 +39,29 @@ def repo() -> Path:
     return REPO
 
 
+# Ports handed out in this test session: the kernel may give the same free port to two binds in a row
+# (a drone's state and video ports, say), and the second real bind then fails.
+_HANDED_OUT: set[tuple[int, str, int]] = set()
+
+
+def _free_port(kind: int, ip: str) -> int:
+    while True:
+        with socket.socket(socket.AF_INET, kind) as s:
+            s.bind((ip, 0))
+            port = int(s.getsockname()[1])
+        if (kind, ip, port) not in _HANDED_OUT:
+            _HANDED_OUT.add((kind, ip, port))
+            return port
+
+
 def free_tcp_port(ip: str = "127.0.0.1") -> int:
-    """A TCP port nobody listens on right now (for a zenoh endpoint)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((ip, 0))
-        return int(s.getsockname()[1])
+    """A TCP port nobody listens on right now (for a zenoh endpoint), not handed out before."""
+    return _free_port(socket.SOCK_STREAM, ip)
 
 
 def free_udp_port(ip: str = "127.0.0.1") -> int:
-    """A UDP port that was free on ``ip`` a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((ip, 0))
-        return int(s.getsockname()[1])
+    """A UDP port that was free on ``ip`` a moment ago, not handed out before."""
+    return _free_port(socket.SOCK_DGRAM, ip)
 
 
 def tellonav_argv(*args: str | Path) -> list[str]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -105,7 +106,7 @@ def _recv_json(ws, op: str, timeout_s: float) -> dict:  # type: ignore[no-untype
 def test_live_view_serves_the_pose_over_foxglove_websocket(tmp_path):
     ws_client = pytest.importorskip("websockets.sync.client")
     video = tmp_path / "walls.mcap"
-    render_walls_log(video, frames=40, frame_ns=250_000_000, options=FAST)  # 10 s replayed in real time: time to join
+    render_walls_log(video, frames=40, frame_ns=500_000_000, options=FAST)  # 20 s in real time: time to join under load
     port = free_tcp_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tellonav.cli", "slam", "--replay", str(video), "--realtime",
@@ -142,6 +143,7 @@ def test_live_view_serves_the_pose_over_foxglove_websocket(tmp_path):
         assert log_time == pose.timestamp.ToNanoseconds() and (log_time - FIRST_STAMP_NS) % 250_000_000 == 0
         # the drone is in front of the wall markers, about 2 m back from them along -y (walls.yaml)
         assert -2.4 < pose.pose.position.y < -1.6
+        proc.send_signal(signal.SIGINT)  # Ctrl-C: the service stops serving and ends cleanly
         assert proc.wait(60) == 0
     finally:
         if proc.poll() is None:

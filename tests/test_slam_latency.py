@@ -186,7 +186,8 @@ def test_garbage_is_collected_between_frames_not_inside_them() -> None:
             gc.collect(1)
         assert garbage.collect() is None  # due, but a full one waits for its period
         now[0] = FULL_GC_PERIOD_NS
-        assert garbage.collect() == 2 and gc.get_count() == (0, 0, 0)
+        # a full collection empties every generation (another thread may have allocated since: gen 0)
+        assert garbage.collect() == 2 and gc.get_count()[1:] == (0, 0)
     finally:
         garbage.close()
     assert gc.isenabled() == enabled
