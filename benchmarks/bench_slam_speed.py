@@ -25,7 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners, refine_corners_by_edges_batch
+from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners
+from slam.edges import refine_corners_by_edges_batch
 from slam.estimator import EstimatorConfig, MarkerSlam
 from slam.inputs import InputFrame
 from slam.pipeline import SlamPipeline

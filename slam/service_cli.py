@@ -18,7 +18,8 @@ from slam.cliargs import (
 )
 from slam.estimator import EstimatorConfig
 from slam.pipeline import METHODS, SlamPipeline
-from slam.service import ControllerGuard, SlamPublisher, SlamService, live_source, newer_frame, replay_source
+from slam.service import ControllerGuard, SlamPublisher, SlamService
+from slam.sources import live_source, newer_frame, replay_source
 from tellonav.bus import DEFAULT_ENDPOINT, open_session, topic
 from tellonav.camera import load_camera
 from tellonav.cliargs import (

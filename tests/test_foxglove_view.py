@@ -29,7 +29,8 @@ from rendered import FAST, FIRST_STAMP_NS, render_walls_log
 from slam.detect import DetectorConfig
 from slam.estimator import EstimatorConfig
 from slam.pipeline import SlamPipeline
-from slam.service import SlamService, replay_source
+from slam.service import SlamService
+from slam.sources import replay_source
 from tellonav.camera import load_camera
 from tellonav.log import topics
 from tellonav.log.handler import logging_to

@@ -12,15 +12,8 @@ import numpy as np
 import pytest
 from conftest import REPO, need_testdata
 
-from slam.detect import (
-    DetectorConfig,
-    EdgeRefineConfig,
-    MarkerDetector,
-    detections_from_corners,
-    near_border,
-    refine_corners_by_edges,
-    refine_corners_by_edges_batch,
-)
+from slam.detect import DetectorConfig, MarkerDetector, detections_from_corners, near_border
+from slam.edges import EdgeRefineConfig, refine_corners_by_edges, refine_corners_by_edges_batch
 from slam.synthetic import polyline_path, visible_corners
 from tellonav.camera import CameraModel, load_camera
 from tellonav.course import load_course

@@ -19,7 +19,8 @@ from slam.detect import DetectorConfig
 from slam.estimator import EstimatorConfig, MarkerSlam
 from slam.inputs import InputFrame
 from slam.pipeline import SlamPipeline
-from slam.service import FULL_GC_PERIOD_NS, GarbageBetweenFrames, SlamService, Stats, live_source
+from slam.service import FULL_GC_PERIOD_NS, GarbageBetweenFrames, SlamService, Stats
+from slam.sources import live_source
 from tellonav.messages import VideoFrame
 
 
