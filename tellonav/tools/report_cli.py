@@ -439,7 +439,9 @@ def summary_markdown(s: dict[str, Any]) -> str:
             f"{v['size_px'][0]}x{v['size_px'][1]}), detections from the {v['detections_from']}"
         )
     if s["handoffs"]:
-        lines.append("- hand-offs: " + ", ".join(f"{h['t_s']:.1f} s → {h['marker_id']}" for h in s["handoffs"]))
+        events = [f"{h['t_s']:.1f} s " + ("→ " if h["kind"] == "handoff" else "end at ") + str(h["marker_id"])
+                  for h in s["handoffs"]]  # fmt: skip
+        lines.append("- hand-offs: " + ", ".join(events))
     lines += ["", "| marker | x (m) | y (m) | z (m) | σ x, y, z (mm) |", "|---|---|---|---|---|"]
     for k in s["markers"]:
         sigma = "–" if k["sigma_m"] is None else ", ".join(f"{1000 * v:.1f}" for v in k["sigma_m"])
