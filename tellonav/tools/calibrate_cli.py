@@ -24,7 +24,7 @@ import numpy as np
 
 from slam.inputs import IMAGE_SUFFIXES, LOG_SUFFIXES, VIDEO_SUFFIXES, image_files, read_image
 from tellonav.camera import ANGLE_DEG, DISTORTION, FOCAL_PX, MOUNT_OFFSET_M, TILT_DEG
-from tellonav.cliargs import in_range, int_range
+from tellonav.cliargs import add_command, in_range, int_range
 from tellonav.config import Fields, read_yaml
 from tellonav.errors import ConfigError, InputError
 from tellonav.tools.calibration import (
@@ -60,8 +60,10 @@ def grid_type(text: str) -> tuple[int, int]:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "calibrate",
+        run,
         help="calibrate a camera from views of a chessboard or ChArUco board (images, a video or a flight log)",
         description="Find the camera's intrinsics (pinhole, plumb-bob distortion) from views of a calibration "
         "board and write them as a camera file for every command's --camera (the layout of config/cameras/). "
@@ -122,7 +124,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="write body_T_cam with the camera pitched DEG below the body's x axis (the Tello: 10.5; "
         f"with --keep-mount, replaces its tilt), {TILT_DEG}",
     )
-    p.set_defaults(func=run)
 
 
 # ----------------------------------------------------------------------------------- options

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from tellonav.cliargs import add_command
 from tellonav.errors import ConfigError, InputError
 from tellonav.tools.eval_cli import MCAP_MAGIC, Loaded, add_comparison_arguments, eval_config, load
 from tellonav.tools.trajectory import NS_PER_S, SIM_TRUTH_TOPIC, SLAM_BODY_TOPIC
@@ -29,8 +30,10 @@ FLY_FILES = ("slam.mcap", "control.mcap", "truth.csv")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "report",
+        run,
         help="figures, an MP4 and a summary of one flight",
         description="Write into DIR: trajectory.png (from above and in 3-D, equal axes, with the markers), "
         "errors.png (position and heading error against the truth), markers.png (each marker's position "
@@ -56,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "config/cameras/tello.yaml)",
     )
     p.add_argument("--no-video", action="store_true", help="write no MP4")
-    p.set_defaults(func=run, truth_topic=None, estimate_topic=None)
+    p.set_defaults(truth_topic=None, estimate_topic=None)
 
 
 # ----------------------------------------------------------------------------------- the inputs
