@@ -11,7 +11,10 @@ from conftest import REPO
 from control.config import load_control_config
 from control.coursecheck import aligned_world_T_body, truth_alignments
 from control.targets import load_target_table
-from tellonav.camera import load_camera
+from slam.detect import DetectorConfig
+from slam.estimator import EstimatorConfig
+from slam.pipeline import SlamPipeline
+from tellonav.camera import CameraModel, load_camera
 from tellonav.course import Course, load_course
 from tellonav.geometry import Transform
 from tellonav.procs import Child
@@ -19,6 +22,15 @@ from tellonav.procs import Child
 CAM = load_camera(REPO / "config/cameras/tello.yaml")
 CONFIG = load_control_config(REPO / "config/control/thesis.yaml")
 TABLE = load_target_table(REPO / "config/targets/thesis.yaml")
+
+
+def lockstep_pipeline(course: Course, cam: CameraModel) -> SlamPipeline:
+    """The SLAM pipeline a lock-step flight of ``course`` runs: its dictionary, size and origin, --floor."""
+    return SlamPipeline(
+        cam,
+        DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m),
+        EstimatorConfig(origin_id=course.origin_id, dictionary=course.dictionary, floor=True),
+    )
 
 
 def read_truth(path: Path) -> tuple[np.ndarray, list[Transform]]:

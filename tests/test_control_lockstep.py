@@ -6,15 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import REPO
+from flights import lockstep_pipeline
 
 from control.config import load_control_config
 from control.controller import Controller
 from control.coursecheck import aligned_world_T_body, truth_alignments
 from control.lockstep import LockstepOptions, fly_lockstep
 from control.targets import load_target_table
-from slam.detect import DetectorConfig
-from slam.estimator import EstimatorConfig
-from slam.pipeline import SlamPipeline
 from tellonav.camera import load_camera
 from tellonav.course import load_course
 from tellonav.sim.drone import DroneConfig
@@ -27,11 +25,7 @@ CONFIG = load_control_config(REPO / "config/control/thesis.yaml")
 def fly(course_name: str, latency_s: float, seed: int):  # type: ignore[no-untyped-def]
     course = load_course(REPO / f"config/courses/{course_name}.yaml")
     table = load_target_table(REPO / "config/targets/thesis.yaml").with_course(course)
-    pipeline = SlamPipeline(
-        CAM,
-        DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m),
-        EstimatorConfig(origin_id=course.origin_id, dictionary=course.dictionary, floor=True),
-    )
+    pipeline = lockstep_pipeline(course, CAM)
     renderer = Renderer(course, CAM, RenderOptions(background_scale=4))
     rng = np.random.default_rng(seed)
     result = fly_lockstep(

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import pytest
 from conftest import REPO, run_tellonav
+from flights import lockstep_pipeline
 
 from tellonav.cli import main
 from tellonav.geometry import Transform
@@ -60,9 +61,6 @@ def _fly_lockstep(out: Path) -> list:  # type: ignore[type-arg]
     from control.controller import Controller
     from control.lockstep import LockstepOptions, fly_lockstep
     from control.targets import load_target_table
-    from slam.detect import DetectorConfig
-    from slam.estimator import EstimatorConfig
-    from slam.pipeline import SlamPipeline
     from slam.service import SlamService
     from tellonav.camera import load_camera
     from tellonav.course import load_course
@@ -75,11 +73,7 @@ def _fly_lockstep(out: Path) -> list:  # type: ignore[type-arg]
     cam = load_camera(CAMERA)
     course = load_course(COURSE)
     table = load_target_table(REPO / "config/targets/thesis.yaml").with_course(course)
-    pipeline = SlamPipeline(
-        cam,
-        DetectorConfig(dictionary=course.dictionary, marker_size_m=course.marker_size_m),
-        EstimatorConfig(origin_id=course.origin_id, dictionary=course.dictionary, floor=True),
-    )
+    pipeline = lockstep_pipeline(course, cam)
     renderer = Renderer(course, cam, RenderOptions(background_scale=4))
     rng = np.random.default_rng(3)
     encoder = H264Encoder(cam.width, cam.height, FPS, 15)
