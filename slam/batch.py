@@ -5,8 +5,9 @@ Each frame the online estimator located is a node with the corners of the marker
 are (a use of an earlier, re-initialised generation, and a detection not used online because the marker
 was not mapped yet, count once they fit the final map, seen from the frame located again in it). The
 velocity links each pair of frames the online filter fused (``BetweenFactorPose3``; one it gated out as
-contradicting the corners is not trusted here either); the state's attitude and height factors go on
-the online keyframes only, as online: consecutive readings share the whole-degree rounding and the IMU's
+contradicting the corners is not trusted here either; across a gap, the dead reckoning that bridged
+it); the state's attitude and height factors go on the
+online keyframes only, as online: consecutive readings share the whole-degree rounding and the IMU's
 bias, and 30 a second counted as independent would outweigh the corners.
 
 Frames: everything stays in the estimator's ``internal`` frame; the caller re-expresses it in ``world``.
@@ -35,7 +36,9 @@ from tellonav.messages import TelloState
 class FrameRecord:
     """One frame as the estimator saw it and what it made of it, kept for the batch: its detections and
     state, its ``internal_T_cam`` (None: not located), the keyframe it became, the frame whose pose the
-    velocity predicted it from (when they agreed), and the key generation of each marker it used."""
+    velocity predicted it from (when they agreed) with that motion (``cam0_T_cam1`` and its covariance;
+    None: the state's velocity over the interval, ``MotionFilter.delta``), and the key generation of
+    each marker it used."""
 
     detections: FrameDetections
     state: TelloState | None
@@ -43,6 +46,7 @@ class FrameRecord:
     keyframe_index: int | None = None
     motion_from: int | None = None
     used_gens: dict[int, int] = field(default_factory=dict)
+    motion_delta: tuple[Transform, np.ndarray] | None = None
 
     @property
     def used_ids(self) -> tuple[int, ...]:
@@ -95,7 +99,10 @@ def batch_optimize(
         graph.add_observations(nodes, key, obs, sigma_px)
         if motion.velocity_trusted and rec.motion_from in in_batch and rec.state is not None:
             n0 = rec.motion_from
-            delta, q = motion.delta(rec.state, rec.detections.stamp_ns - frames[n0].detections.stamp_ns)
+            if rec.motion_delta is not None:
+                delta, q = rec.motion_delta
+            else:
+                delta, q = motion.delta(rec.state, rec.detections.stamp_ns - frames[n0].detections.stamp_ns)
             nodes.add(factors.motion_factor(factors.frame_key(n0), key, delta, q))
         in_batch.add(n)
         if rec.keyframe_index is not None:

@@ -87,6 +87,11 @@ class EstimatorConfig:
     gravity_weight_px_per_deg: float = 0.5
     motion_weight_px_per_deg: float = 0.2
     recent_ns: int = 500_000_000  # the last pose predicts the next for this long
+    # Past recent_ns, dead reckoning on the state's attitude and velocity carries the last pose across
+    # a gap with no marker in view for this long (0: never), so that the markers first seen after it can
+    # be mapped (slam.motion). At the velocity's 0.05 m/s sigma, 3 s is 15 cm: loose enough for the
+    # confirmation and the batch to settle them, not so loose that a wrong candidate fits.
+    coast_max_ns: int = 5_000_000_000
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
     prior_map: MapEstimate | None = None
@@ -109,3 +114,5 @@ class EstimatorConfig:
             raise ConfigError("velocity_sigma_mps and rotation_rate_sigma_radps must be > 0")
         if self.velocity_check_frames < 1:
             raise ConfigError("velocity_check_frames must be >= 1")
+        if self.coast_max_ns < 0:
+            raise ConfigError("coast_max_ns must be >= 0")

@@ -8,8 +8,10 @@ marker enters with), ``graph`` (the map: iSAM2 keyframes, markers, flip re-initi
 (Levenberg-Marquardt over every frame) and ``world`` (the output frame).
 
 A frame in ``MarkerSlam.update``: the first marker seen anchors the graph (the origin if in view);
-the velocity predicts the frame from the last one; the frame is located on its own against the map,
-or else on a pending marker (its pose returned, nothing mapped); its residuals update the corner
+the velocity predicts the frame from the last one (across a gap with no marker in view, the dead
+reckoning of ``motion``); the frame is located on its own against the map, or else on a pending marker
+(its pose returned, nothing mapped), or else, seeing only markers new to the map after a gap, at the
+dead-reckoned pose, from which they may be mapped (no pose is returned); its residuals update the corner
 noise; markers PnP keeps leaving out are re-initialised; new markers are confirmed; the frame becomes a
 keyframe when it adds one or sees the map from a new place, and markers that keyframe reprojects badly
 are re-initialised; its own pose is fused with the prediction; and the result is given in ``world``.
@@ -59,6 +61,7 @@ class _MapWork:
     own: Located
     prediction: Prediction | None
     state: TelloState | None
+    coasted: Prediction | None = None  # located only by dead reckoning across a gap
 
 
 class MarkerSlam:
@@ -155,15 +158,17 @@ class MarkerSlam:
         self._settle(keep=0 if settle else 1)
         index = len(self._frames)
         self._frames.append(FrameRecord(frame, state))
+        stamp_ns = frame.stamp_ns
+        # every frame since the last located one goes through the dead reckoning (integrated per frame)
+        coasted = self._motion.coast(stamp_ns, state) if self.anchored else None
         dets = [d for d in frame.detections if d.candidates]
         if not dets:
             return None
-        stamp_ns = frame.stamp_ns
         up_cam = None if state is None else up_in_cam(state.roll_rad, state.pitch_rad, self.camera.body_T_cam)
         if not self.anchored:
             self._anchor(dets)
-        prediction = self._motion.predict(stamp_ns, state)
         recent = self._motion.recent(stamp_ns)
+        prediction = self._motion.predict(stamp_ns, state) if recent is not None else coasted
         graph = self._graph
         location = self._localiser.locate(
             dets,
@@ -179,10 +184,14 @@ class MarkerSlam:
             self._corner_noise.observe(*location.residual)
         own = location.located
         if own is None:
-            return self._track_on_pending(index, dets, up_cam)
+            tracked = self._track_on_pending(index, dets, up_cam)
+            if tracked is None and coasted is not None and recent is None:
+                self._coast_on(index, dets, coasted, state)
+            return tracked
         self._pending.append(_MapWork(index, tuple(dets), own, prediction, state))
         fused = self._motion.peek(own.internal_T_cam, own.covariance, prediction)
-        self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index)  # until update_map settles it
+        # until update_map settles it
+        self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index, state)
         used = tuple(sorted(d.marker_id for d in own.used))
         return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, used, False, own.rms_px)
 
@@ -202,7 +211,56 @@ class MarkerSlam:
             settled = self._settle_one(self._pending.pop(0))
         return settled
 
-    def _settle_one(self, work: _MapWork) -> PoseEstimate:
+    def _coast_on(self, index: int, dets: list[MarkerDetection], coasted: Prediction, state: TelloState | None) -> None:
+        """After a gap, a frame that sees only markers the map does not hold waits for ``update_map`` at
+        the dead-reckoned pose, which may map them (``_settle_coasted``). A frame where a mapped marker
+        failed to locate it is not coasted: its evidence contradicts the map, not only extends it."""
+        if not self.config.keep_mapping or any(d.marker_id in self._graph.markers for d in dets):
+            return
+        own = Located(coasted.internal_T_cam, (), float("nan"), coasted.covariance)
+        self._pending.append(_MapWork(index, tuple(dets), own, None, state, coasted))
+
+    def _settle_coasted(self, work: _MapWork) -> PoseEstimate | None:
+        """A dead-reckoned frame's map update: new markers confirmed from its pose enter in a keyframe held
+        by a prior at that pose with the dead reckoning's covariance (nothing else in the graph sees
+        them yet), which the batch replaces by the dead reckoning's link to the frame before the gap.
+        Nothing is published from it: the pose is not the corners', and a controller should not be
+        steered by it."""
+        coasted = work.coasted
+        assert coasted is not None
+        index, dets, state = work.index, list(work.dets), work.state
+        graph = self._graph
+        stamp_ns = self._frames[index].detections.stamp_ns
+        internal_T_cam = coasted.internal_T_cam
+        new = self._confirmation.new_markers(
+            dets, internal_T_cam, set(), graph.markers, graph.in_graph, index, self._corner_noise.sigma_px
+        )
+        self._reject(new.rejected)
+        rec = replace(self._frames[index], internal_T_cam=internal_T_cam)
+        if new.added:
+            sigma_px = self._corner_noise.sigma_px
+            internal_T_cam = graph.add_keyframe(internal_T_cam, [], new.added, state, sigma_px, coasted.covariance)
+            keyframe_index = len(graph.keyframes) - 1
+            for i in graph.keyframe_outliers(keyframe_index, [], new.added):
+                self._reinitialise(stamp_ns, i)
+            used_gens = {d.marker_id: graph.generation(d.marker_id) for d, _ in new.added}
+            rec = replace(
+                rec,
+                internal_T_cam=internal_T_cam,
+                keyframe_index=keyframe_index,
+                motion_from=coasted.from_frame,
+                used_gens=used_gens,
+                motion_delta=coasted.delta,
+            )
+            last = self._motion.last
+            if last is None or last.frame_index <= index:
+                self._motion.track(stamp_ns, internal_T_cam, coasted.covariance, index, state)
+        self._frames[index] = rec
+        return None
+
+    def _settle_one(self, work: _MapWork) -> PoseEstimate | None:
+        if work.coasted is not None:
+            return self._settle_coasted(work)
         index, dets, state, prediction = work.index, list(work.dets), work.state, work.prediction
         frame = self._frames[index].detections
         stamp_ns = frame.stamp_ns
@@ -233,11 +291,13 @@ class MarkerSlam:
                 self._reinitialise(stamp_ns, i)
         fused = self._motion.fuse(internal_T_cam, own.covariance, prediction)
         used_gens = {i: graph.generation(i) for i in used_ids | {d.marker_id for d, _ in new.added}}
-        rec = FrameRecord(frame, state, fused.internal_T_cam, keyframe_index, fused.motion_from, used_gens)
+        rec = FrameRecord(
+            frame, state, fused.internal_T_cam, keyframe_index, fused.motion_from, used_gens, fused.motion_delta
+        )
         self._frames[index] = rec
         last = self._motion.last
         if last is None or last.frame_index <= index:  # a newer frame located meanwhile goes on from its own
-            self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index)
+            self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index, state)
         return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, rec.used_ids, keyframe, own.rms_px)
 
     def _track_on_pending(
@@ -256,7 +316,7 @@ class MarkerSlam:
         if located is None:
             return None
         self._frames[index] = replace(rec, internal_T_cam=located.internal_T_cam)
-        self._motion.track(stamp_ns, located.internal_T_cam, located.covariance, index)
+        self._motion.track(stamp_ns, located.internal_T_cam, located.covariance, index, rec.state)
         return self._output(stamp_ns, located.internal_T_cam, located.covariance, (), False, located.rms_px)
 
     def _output(

@@ -205,14 +205,21 @@ class MarkerGraph:
         new: Sequence[tuple[MarkerDetection, Transform]],
         state: TelloState | None,
         sigma_px: float,
+        pose_covariance: np.ndarray | None = None,
     ) -> Transform:
         """A keyframe at ``internal_T_cam`` observing ``used`` and the ``new`` markers (detection and
-        ``internal_T_marker``); returns the keyframe's ``internal_T_cam`` after the update."""
+        ``internal_T_marker``); returns the keyframe's ``internal_T_cam`` after the update.
+        ``pose_covariance`` (6x6, right perturbation) puts a prior on the keyframe at ``internal_T_cam``:
+        for a keyframe dead-reckoned across a gap, which sees only markers new to the map and would
+        otherwise float with them."""
         k = len(self.keyframes)
         key = factors.keyframe_key(k)
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         values.insert(key, factors.to_pose3(internal_T_cam))
+        if pose_covariance is not None:
+            noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(pose_covariance, dtype=np.float64))
+            graph.add(gtsam.PriorFactorPose3(key, factors.to_pose3(internal_T_cam), noise))
         for d, internal_T_marker in new:
             self._enter(graph, values, d, internal_T_marker)
         used_ids = {u.marker_id for u in used}

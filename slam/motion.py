@@ -8,6 +8,15 @@ a map update that moved it, a wrong velocity) is not fused and the filter restar
 predictions are turned down over ``velocity_check_frames``, the velocity is dropped for the flight
 (``velocity_trusted``). The batch links the frames the filter fused with the same ``velocity_delta``.
 
+Across a gap (no located frame for longer than ``recent_ns``: the corner of a floor loop, where the last
+marker of one side has passed below the view before the next side's first is in it) the filter
+**coasts**: ``coast`` dead-reckons from the last located frame with the state's absolute attitude (the
+rotation since then; whole degrees, but not a random walk) and its velocity integrated in that frame,
+with a translation sigma that grows with the gap (``velocity_sigma_mps`` times its length: a velocity's
+error, rounding or optical-flow bias, lasts, it does not average out). Up to ``coast_max_ns`` that is
+the prediction the next located frame is fused with and the batch links it by, and the pose from which
+markers first seen after the gap are mapped (loosely; the batch tightens them).
+
 Poses are ``internal_T_cam`` (the estimator's graph frame); covariances 6x6, rotation then translation,
 right perturbation.
 """
@@ -57,6 +66,20 @@ def pose_residual(pose: Transform, predicted: Transform) -> np.ndarray:
     return np.concatenate([so3_log(predicted.R.T @ pose.R), predicted.R.T @ (pose.t - predicted.t)])
 
 
+def attitude_delta(
+    world_R_body0: np.ndarray, world_R_body1: np.ndarray, sigma_rad: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``body0_R_body1`` from two absolute attitudes (the state's roll, pitch and yaw) and its 3x3
+    covariance (rad^2): each reading's error, not the gap's length (the attitude does not random-walk)."""
+    s2 = 2.0 * sigma_rad * sigma_rad
+    return world_R_body0.T @ world_R_body1, np.eye(3) * s2
+
+
+def world_R_body(state: TelloState) -> np.ndarray:
+    """The body's attitude as the state gives it (forward-left-up; yaw from the take-off heading)."""
+    return Transform.from_rpy(state.roll_rad, state.pitch_rad, state.yaw_rad).R
+
+
 @dataclass(frozen=True, eq=False)
 class Track:
     """The last located frame: what the next frame is predicted from."""
@@ -69,20 +92,37 @@ class Track:
 
 @dataclass(frozen=True, eq=False)
 class Prediction:
-    """A frame's ``internal_T_cam`` as the velocity predicts it from frame ``from_frame``, with its covariance."""
+    """A frame's ``internal_T_cam`` as the velocity predicts it from frame ``from_frame``, with its
+    covariance; ``delta`` is the motion from there (``cam0_T_cam1`` and its 6x6 covariance), which the
+    batch links the two frames by; ``coasted``: dead-reckoned across a gap (see the module)."""
 
     internal_T_cam: Transform
     covariance: np.ndarray
     from_frame: int
+    delta: tuple[Transform, np.ndarray] | None = None
+    coasted: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class _Coast:
+    """Dead reckoning since the track ``origin``: the attitude there, the body's travel since (in the
+    origin's body frame, m) and the stamp it has been integrated up to."""
+
+    origin: Track
+    world_R_body0: np.ndarray
+    body0_t_body: np.ndarray
+    stamp_ns: int
 
 
 @dataclass(frozen=True, eq=False)
 class Fused:
-    """A frame's output pose: its own, or fused with the prediction from frame ``motion_from``."""
+    """A frame's output pose: its own, or fused with the prediction from frame ``motion_from`` (then
+    ``motion_delta`` is the prediction's motion, ``cam0_T_cam1`` and its covariance)."""
 
     internal_T_cam: Transform
     covariance: np.ndarray
     motion_from: int | None
+    motion_delta: tuple[Transform, np.ndarray] | None = None
 
 
 class MotionFilter:
@@ -94,15 +134,57 @@ class MotionFilter:
         self.last: Track | None = None
         self._fused_recent: deque[bool] = deque(maxlen=max(1, config.velocity_check_frames))
         self._velocity_trusted = True
+        self._coast: _Coast | None = None
 
     @property
     def velocity_trusted(self) -> bool:
         """False once the state's velocity has disagreed with the camera too often (it is then unused)."""
         return self._velocity_trusted
 
-    def track(self, stamp_ns: int, internal_T_cam: Transform, covariance: np.ndarray, frame_index: int) -> None:
-        """Frame ``frame_index`` was located: the next frame is predicted from it."""
+    def track(
+        self,
+        stamp_ns: int,
+        internal_T_cam: Transform,
+        covariance: np.ndarray,
+        frame_index: int,
+        state: TelloState | None = None,
+    ) -> None:
+        """Frame ``frame_index`` was located: the next frame is predicted from it (and a gap after it
+        coasted from it, given the ``state`` it came with)."""
         self.last = Track(stamp_ns, internal_T_cam, covariance, frame_index)
+        self._coast = None if state is None else _Coast(self.last, world_R_body(state), np.zeros(3), stamp_ns)
+
+    def coast(self, stamp_ns: int, state: TelloState | None) -> Prediction | None:
+        """Dead reckoning from the last located frame to ``stamp_ns`` (see the module): every frame after
+        that one goes through here, so the velocity is integrated at the frame rate. The prediction,
+        or None without a state, a trusted velocity, a finite covariance, or past ``coast_max_ns``."""
+        c = self._coast
+        cfg = self.config
+        if c is None or state is None or not (cfg.use_velocity and self._velocity_trusted):
+            return None
+        if stamp_ns < c.stamp_ns or stamp_ns - c.origin.stamp_ns > cfg.coast_max_ns:
+            self._coast = None if stamp_ns >= c.stamp_ns else c
+            return None
+        world_R_body1 = world_R_body(state)
+        body0_R_body1, cov_r = attitude_delta(c.world_R_body0, world_R_body1, cfg.attitude_sigma_rad)
+        travel = c.body0_t_body + body0_R_body1 @ np.asarray(state.velocity_mps) * ((stamp_ns - c.stamp_ns) * 1e-9)
+        self._coast = c = _Coast(c.origin, c.world_R_body0, travel, stamp_ns)
+        gap_s = (stamp_ns - c.origin.stamp_ns) * 1e-9
+        if gap_s <= 0 or not np.all(np.isfinite(c.origin.covariance)):
+            return None
+        # the body's motion (right perturbation in body1), carried to the camera through the mount
+        st = cfg.velocity_sigma_mps * gap_s
+        cov_body = np.zeros((6, 6))
+        cov_body[:3, :3] = cov_r
+        cov_body[3:, 3:] = body0_R_body1.T @ (np.eye(3) * st * st) @ body0_R_body1
+        body_T_cam = self.body_T_cam
+        delta = body_T_cam.inverse() * Transform(body0_R_body1, travel) * body_T_cam
+        ad = adjoint(body_T_cam.inverse())
+        q = ad @ cov_body @ ad.T
+        adj = adjoint(delta.inverse())
+        cov = adj @ c.origin.covariance @ adj.T + q
+        pose = c.origin.internal_T_cam * delta
+        return Prediction(pose, 0.5 * (cov + cov.T), c.origin.frame_index, (delta, 0.5 * (q + q.T)), coasted=True)
 
     def recent(self, stamp_ns: int) -> Track | None:
         """The last located frame if it is at most ``recent_ns`` old (it then predicts this one)."""
@@ -128,7 +210,7 @@ class MotionFilter:
         delta, q = self.delta(state, dt_ns)
         adj = adjoint(delta.inverse())
         cov = adj @ recent.covariance @ adj.T + q
-        return Prediction(recent.internal_T_cam * delta, 0.5 * (cov + cov.T), recent.frame_index)
+        return Prediction(recent.internal_T_cam * delta, 0.5 * (cov + cov.T), recent.frame_index, (delta, q))
 
     def fuse(self, internal_T_cam: Transform, covariance: np.ndarray, prediction: Prediction | None) -> Fused:
         """The frame's own pose (``internal_T_cam`` from its own evidence, with its ``covariance``) fused
@@ -161,7 +243,7 @@ class MotionFilter:
         cov = np.linalg.inv(info)
         xi = -cov @ (jac.T @ info_p @ e0)
         pose = Transform(internal_T_cam.R @ so3_exp(xi[:3]), internal_T_cam.t + internal_T_cam.R @ xi[3:])
-        return Fused(pose, 0.5 * (cov + cov.T), prediction.from_frame)
+        return Fused(pose, 0.5 * (cov + cov.T), prediction.from_frame, prediction.delta)
 
     def _judge(self, fused: bool) -> None:
         q = self._fused_recent

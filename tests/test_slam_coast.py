@@ -1,0 +1,134 @@
+"""Dead reckoning across a gap with no marker in view (slam.motion ``coast``), and the markers first seen
+after it entering the map (issue 11: on the robustness matrix's floor loops the estimator was lost at
+every corner and the markers after it were never mapped)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from test_slam_estimator import CAM, floor_path, frames_for, u9, velocities
+
+from slam.estimator import EstimatorConfig, MarkerSlam
+from slam.motion import MotionFilter
+from tellonav.geometry import Transform, rot_z
+from tellonav.messages import TelloState
+
+
+def _state(world_T_body: Transform, stamp_ns: int, v_world, rng: np.random.Generator | None = None) -> TelloState:
+    """What a Tello reports at this body pose: attitude, and the body velocity (FLU); with ``rng`` as
+    the SDK rounds them (whole degrees, whole dm/s) after a little sensor noise."""
+    roll, pitch, yaw = world_T_body.rpy()
+    v = world_T_body.R.T @ np.asarray(v_world, dtype=np.float64)
+    if rng is not None:
+        roll, pitch, yaw = (math.radians(round(math.degrees(a) + rng.normal(0, 0.2))) for a in (roll, pitch, yaw))
+        v = np.round(10.0 * (v + rng.normal(0, 0.02, 3))) / 10.0
+    return TelloState(stamp_ns, "2.0", roll, pitch, yaw, tuple(v), (0, 0, 9.81), 0.0, 0.0, 0.0, 1.0, 0.0, 20, 25)
+
+
+def _turning_flight(n: int, dt_s: float, speed_mps: float, yaw_rate_radps: float) -> list[Transform]:
+    """``world_T_body`` of a body flying forward at ``speed_mps`` while turning at ``yaw_rate_radps``."""
+    poses, yaw, p = [], 0.0, np.array([0.0, 0.0, 0.8])
+    for _ in range(n):
+        poses.append(Transform(rot_z(yaw), p.copy()))
+        p = p + dt_s * speed_mps * np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        yaw += dt_s * yaw_rate_radps
+    return poses
+
+
+def test_the_coast_follows_a_turn_from_the_attitude_and_its_sigma_grows_with_the_gap():
+    dt_ns = 33_000_000
+    rng = np.random.default_rng(3)
+    body = _turning_flight(91, dt_ns * 1e-9, 0.4, 0.5)  # 3 s, 1.2 m, a 86 deg turn
+    cams = [b * CAM.body_T_cam for b in body]
+    cfg = EstimatorConfig()
+    motion = MotionFilter(cfg, CAM.body_T_cam)
+    states = []
+    for k, b in enumerate(body):
+        yaw = b.rpy()[2]
+        states.append(_state(b, k * dt_ns, 0.4 * np.array([math.cos(yaw), math.sin(yaw), 0.0]), rng))
+    motion.track(0, cams[0], np.diag([1e-6] * 3 + [1e-6] * 3), 0, states[0])
+    sigmas, errors = [], []
+    for k in range(1, len(body)):
+        p = motion.coast(k * dt_ns, states[k])
+        assert p is not None and p.coasted and p.from_frame == 0
+        sigmas.append(math.sqrt(np.trace(p.covariance[3:, 3:]) / 3))
+        errors.append(float(np.linalg.norm(p.internal_T_cam.t - cams[k].t)))
+        assert p.internal_T_cam.angle_to(cams[k]) < math.radians(2.0)  # the attitude, not a random walk
+    # the velocity rounded to dm/s carries the camera round the turn within its sigma (3 s: 15 cm)
+    assert max(errors) < 0.08, max(errors)
+    assert all(e < 3 * s + 0.01 for e, s in zip(errors, sigmas, strict=True))
+    assert all(b > a for a, b in zip(sigmas, sigmas[1:], strict=False))
+    assert 0.12 < sigmas[-1] < 0.2
+    # the delta the batch links the frames by is the same motion
+    assert p.delta is not None
+    assert (cams[0] * p.delta[0]).distance_to(p.internal_T_cam) < 1e-9
+
+
+def test_the_coast_ends_without_a_state_or_past_its_limit():
+    cfg = EstimatorConfig(coast_max_ns=1_000_000_000)
+    motion = MotionFilter(cfg, CAM.body_T_cam)
+    still = _state(Transform(np.eye(3), np.zeros(3)), 0, (0.0, 0.0, 0.0))
+    motion.track(0, CAM.body_T_cam, np.eye(6) * 1e-6, 0, still)
+    assert motion.coast(500_000_000, None) is None  # no state: nothing to reckon with
+    assert motion.coast(900_000_000, replace(still, stamp_ns=900_000_000)) is not None
+    assert motion.coast(1_100_000_000, replace(still, stamp_ns=1_100_000_000)) is None
+    assert motion.coast(1_200_000_000, replace(still, stamp_ns=1_200_000_000)) is None  # ended for good
+    unseeded = MotionFilter(cfg, CAM.body_T_cam)
+    unseeded.track(0, CAM.body_T_cam, np.eye(6) * 1e-6, 0)  # a track without a state never coasts
+    assert unseeded.coast(100_000_000, still) is None
+    off = MotionFilter(EstimatorConfig(use_velocity=False), CAM.body_T_cam)
+    off.track(0, CAM.body_T_cam, np.eye(6) * 1e-6, 0, still)
+    assert off.coast(100_000_000, still) is None
+
+
+def _gapped(frames, first: int, last: int):
+    """The flight with no marker in view from frame ``first`` to ``last`` and, after it, only the
+    markers not seen before it: the corner of a floor loop, where nothing mapped is in view again."""
+    seen = {d.marker_id for fd, _ in frames[:first] for d in fd.detections}
+    out = []
+    for k, (fd, wTc) in enumerate(frames):
+        if k >= first:
+            keep = () if k < last else tuple(d for d in fd.detections if d.marker_id not in seen)
+            fd = replace(fd, detections=keep)
+        out.append((fd, wTc))
+    return out, seen
+
+
+def test_markers_first_seen_after_a_gap_enter_the_map():
+    course = u9()
+    frames = frames_for(course, floor_path(course, step=0.015), seed=21, noise_px=0.3)  # 0.45 m/s
+    vel = velocities(frames)
+    first = len(frames) // 3
+    last = first + 45  # 1.5 s without a marker
+    gapped, seen = _gapped(frames, first, last)
+    after = {d.marker_id for fd, _ in gapped[last:] for d in fd.detections}
+    assert after and not after & seen
+
+    def fly(cfg: EstimatorConfig) -> tuple[MarkerSlam, list[float]]:
+        rng = np.random.default_rng(5)
+        slam = MarkerSlam(CAM, cfg)
+        errs = []
+        for (fd, wTc), v in zip(gapped, vel, strict=True):
+            e = slam.update(fd, _state(wTc * CAM.body_T_cam.inverse(), fd.stamp_ns, v, rng))
+            if e is not None:
+                errs.append(e.world_T_cam.distance_to(wTc))
+        return slam, errs
+
+    lost, lost_errs = fly(EstimatorConfig(floor=True, coast_max_ns=0))
+    assert not after & set(lost.current_map().ids)  # before: never mapped, never located again
+    bridged, errs = fly(EstimatorConfig(floor=True))
+    m = bridged.current_map()
+    assert after <= set(m.ids)
+    assert len(errs) > len(lost_errs) + 0.8 * (len(frames) - last)
+    # each new marker where the dead reckoning puts it: the dm/s rounding of a 0.45 m/s velocity alone
+    # is up to 0.05 m/s, 7.5 cm over the 1.5 s gap (its sigma), and nothing after the gap can tell
+    off = [m.marker(i).world_T_marker.distance_to(course.marker(i).world_T_marker) for i in after]
+    assert max(off) < 0.08, off
+    assert np.sqrt(np.mean(np.square(errs))) < 0.05
+    # the batch links the frame after the gap to the one before it by the dead reckoning
+    bridges = [f for f in bridged._frames if f.motion_delta is not None and f.motion_from is not None]
+    assert any(f.detections.stamp_ns - bridged._frames[f.motion_from].detections.stamp_ns > 1e9 for f in bridges)
+    bmap, poses = bridged.batch_optimize(frame_covariances=False)
+    assert after <= set(bmap.ids) and len(poses) >= len(errs) - 5
