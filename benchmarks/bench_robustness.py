@@ -15,7 +15,9 @@ and two diagnostics that tell per-frame localisation noise from map-shape error:
   corners allow with a perfect trajectory.
 Corner errors against the true projection (mean inward bias, RMS) and the estimator's own corner sigma
 are printed beside them. ATE: RMSE of ``world_T_cam`` positions, in the origin marker's world, no
-alignment; map: mean marker position error. Median over seeds, and the worst seed.
+alignment; map: mean marker position error. Median over seeds, and the worst seed. Beside them the
+share of the frames with a marker in view that got an online pose ("localised", what the ATE is over)
+and of the markers detected that the batch map holds ("mapped").
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pickle
 import sys
 import time
 import zlib
@@ -339,17 +342,48 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
 _RAYS: dict[tuple[str, int], RayMap] = {}
 
 
-def run_flight(job: tuple[str, int, list[str], float, bool]) -> list[dict[str, Any]]:
-    kind, seed, names, max_dur, baseline = job
-    variants = [VARIANTS[n] for n in names]
-    for v in variants:
-        key = (v.lens, v.sensor.supersample)
-        if key not in _RAYS:
-            _RAYS[key] = ray_map(lens_variant(v.lens), v.sensor.supersample)
-    flight = make_flight(kind, seed, max_dur)
+def _cache_file(cache: Path, kind: str, seed: int, max_dur: float, name: str) -> Path:
+    return cache / f"{kind}-{seed}-{max_dur:g}s-{name.replace('/', '+')}.pkl"
+
+
+def rendered_flight(
+    flight: Flight, names: list[str], max_dur: float, baseline: bool, cache: Path | None
+) -> tuple[dict[str, Rendered], float]:
+    """Every variant's detections of ``flight``: from ``cache`` (one pickle per variant, written by an
+    earlier run of the same detector) where it has them, else rendered and detected (and stored there).
+    Only detections are kept: re-running the estimator over many seeds then takes seconds, not the
+    minutes a flight's rendering takes. A changed detector needs a fresh cache directory."""
+    wanted = names + ([n + "/noring" for n in names] if baseline else [])
+    out: dict[str, Rendered] = {}
+    if cache is not None:
+        for n in wanted:
+            f = _cache_file(cache, flight.kind, flight.seed, max_dur, n)
+            if f.exists():
+                out[n] = pickle.loads(f.read_bytes())
+    todo = [n for n in names if n not in out or (baseline and n + "/noring" not in out)]
     t0 = time.perf_counter()
-    rendered = render_flight(flight, variants, _RAYS, baseline)
-    t_render = time.perf_counter() - t0
+    if todo:
+        variants = [VARIANTS[n] for n in todo]
+        for v in variants:
+            key = (v.lens, v.sensor.supersample)
+            if key not in _RAYS:
+                _RAYS[key] = ray_map(lens_variant(v.lens), v.sensor.supersample)
+        fresh = render_flight(flight, variants, _RAYS, baseline)
+        if cache is not None:
+            cache.mkdir(parents=True, exist_ok=True)
+            for n, r in fresh.items():
+                f = _cache_file(cache, flight.kind, flight.seed, max_dur, n)
+                tmp = f.with_suffix(".tmp")
+                tmp.write_bytes(pickle.dumps(r))
+                tmp.replace(f)  # whole or not at all: a run cut short leaves no half file
+        out.update(fresh)
+    return {n: out[n] for n in wanted}, time.perf_counter() - t0
+
+
+def run_flight(job: tuple[str, int, list[str], float, bool, Path | None]) -> list[dict[str, Any]]:
+    kind, seed, names, max_dur, baseline, cache = job
+    flight = make_flight(kind, seed, max_dur)
+    rendered, t_render = rendered_flight(flight, names, max_dur, baseline, cache)
     tstates = [tello_state(s) for s in states(flight, np.random.default_rng([seed, 7]))]
     rows = []
     for name, r in rendered.items():
@@ -387,8 +421,8 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
     """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
     lines = [
         "| kind | variant | seeds | online ATE | online map | batch ATE | batch map | true-map ATE | true-pose map "
-        "| corner RMS / inward px | sigma est px | mapped |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| corner RMS / inward px | sigma est px | localised | mapped |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     worst = ("", "", "", -1.0)
     cells = sorted(
@@ -410,10 +444,11 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
         ci = np.nanmedian([float(r["corner_inward_px"]) for r in rs])
         se = np.nanmedian([float(r["corner_sigma_est"]) for r in rs])
         mapped = np.nanmedian([float(r.get("mapped", math.nan)) for r in rs])  # of the markers detected
+        localised = np.nanmedian([float(r.get("localised", math.nan)) for r in rs])  # of the frames with one
         lines.append(
             f"| {kind} | {var} | {len(rs)} | "
             + " | ".join(parts)
-            + f" | {cr:.3f} / {ci:+.3f} | {se:.2f} | {mapped:.0%} |"
+            + f" | {cr:.3f} / {ci:+.3f} | {se:.2f} | {localised:.0%} | {mapped:.0%} |"
         )
     return lines, worst
 
@@ -429,6 +464,9 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--baseline", action="store_true", help="also each variant without the border-width correction")
     ap.add_argument("--table", type=Path, default=None, help="only print the table of a --json file")
+    ap.add_argument(
+        "--cache", type=Path, default=None, help="keep each flight's detections here and reuse them (same detector)"
+    )
     args = ap.parse_args()
     if args.table:
         lines, worst = table(json.loads(args.table.read_text()))
@@ -437,7 +475,7 @@ def main() -> int:
         return 0
     names = [n for n in args.variants.split(",") if n]
     jobs = [  # every kind's first seed first: a run cut short still covers every kind
-        (k, s, names, args.max_duration, args.baseline)
+        (k, s, names, args.max_duration, args.baseline, args.cache)
         for s in range(args.first_seed, args.first_seed + args.seeds)
         for k in args.kinds.split(",")
     ]
