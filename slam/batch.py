@@ -47,6 +47,9 @@ class FrameRecord:
     motion_from: int | None = None
     used_gens: dict[int, int] = field(default_factory=dict)
     motion_delta: tuple[Transform, np.ndarray] | None = None
+    # a keyframe dead-reckoned across a gap: its pose's covariance then, which holds it (as online) where
+    # the batch cannot link it to the frame before the gap (that frame not kept, or the velocity dropped)
+    prior_covariance: np.ndarray | None = None
 
     @property
     def used_ids(self) -> tuple[int, ...]:
@@ -104,6 +107,9 @@ def batch_optimize(
             else:
                 delta, q = motion.delta(rec.state, rec.detections.stamp_ns - frames[n0].detections.stamp_ns)
             nodes.add(factors.motion_factor(factors.frame_key(n0), key, delta, q))
+        elif rec.prior_covariance is not None:
+            noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(rec.prior_covariance, dtype=np.float64))
+            nodes.add(gtsam.PriorFactorPose3(key, factors.to_pose3(rec.internal_T_cam), noise))
         in_batch.add(n)
         if rec.keyframe_index is not None:
             graph.add_state(nodes, key, rec.state)

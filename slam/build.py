@@ -35,7 +35,7 @@ from tellonav.markers import check_dictionary, marker_corners
 
 METHODS = ("isam2", "batch", "chain")
 MOUNTS = ("floor", "wall")
-_ESTIMATOR_SETTINGS = ("origin_id", "origin_mount", "dictionary", "floor", "floor_z_m", "use_velocity")
+_ESTIMATOR_SETTINGS = ("origin_id", "origin_mount", "dictionary", "floor", "floor_z_m", "use_velocity", "coast_max_ns")
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,7 @@ class BuildConfig:
     floor: bool = False
     floor_z_m: float = 0.0
     use_velocity: bool = True  # the state's velocity as a motion model (when the input has state)
+    coast_max_ns: int = EstimatorConfig.coast_max_ns  # dead reckoning across gaps without markers; 0: off
     border_margin: float = DetectorConfig.border_fraction  # the border rule's, of width/height; 0: off
 
     def __post_init__(self) -> None:

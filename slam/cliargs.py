@@ -9,12 +9,17 @@ import argparse
 from typing import Any
 
 from slam.build import MOUNTS
+from slam.config import EstimatorConfig
 from slam.detect import BORDER_MARGIN, DetectorConfig
 from slam.inputs import parse_marker_sizes
 from tellonav.cliargs import in_range, int_range
+from tellonav.config import Range
 from tellonav.course import MARKER_SIZE
 from tellonav.errors import ConfigError, InputError
 from tellonav.markers import check_dictionary, dictionary_size
+
+BRIDGE_GAPS_S = Range(0.0, 30.0, "s")
+BRIDGE_DEFAULT_S = EstimatorConfig.coast_max_ns * 1e-9
 
 METHOD_HELP = {
     "isam2": "iSAM2, frame by frame",
@@ -53,8 +58,8 @@ def detector_config_from_args(args: argparse.Namespace) -> DetectorConfig:
 
 
 def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...], method: str, source: str) -> None:
-    """``--origin``, ``--origin-mount``, ``--method`` (one of ``methods``, default ``method``), ``--floor``
-    and ``--no-velocity`` (of ``source``'s state: "the logged", "the Tello's")."""
+    """``--origin``, ``--origin-mount``, ``--method`` (one of ``methods``, default ``method``), ``--floor``,
+    ``--no-velocity`` and ``--bridge-gaps`` (of ``source``'s state: "the logged", "the Tello's")."""
     p.add_argument("--origin", type=int_range(0), default=1, metavar="ID",
                    help="marker whose frame is the world (default 1)")
     p.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
@@ -62,13 +67,18 @@ def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...]
                    help="; ".join(f"{m}: {METHOD_HELP[m]}" for m in methods) + f" (default {method})")
     p.add_argument("--floor", action="store_true", help="every marker lies flat on the floor (z = 0)")
     p.add_argument("--no-velocity", action="store_true", help=f"do not use {source} state's velocity as a motion model")
+    p.add_argument("--bridge-gaps", type=in_range(BRIDGE_GAPS_S), default=BRIDGE_DEFAULT_S, metavar="S",
+                   help=f"carry the pose across up to S seconds with no marker in view on {source} state's attitude "
+                   "and velocity, so markers first seen after it are mapped (loosely, with their uncertainty); "
+                   f"{BRIDGE_GAPS_S}, 0: off (default {BRIDGE_DEFAULT_S:g})")
 
 
 def estimator_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The estimator's settings :func:`add_estimator_arguments`' options (and ``--dictionary``) give, by the
     names :class:`~slam.config.EstimatorConfig` and :class:`~slam.build.BuildConfig` both take them."""
     return {"origin_id": args.origin, "origin_mount": args.origin_mount, "dictionary": args.dictionary,
-            "floor": args.floor, "use_velocity": not args.no_velocity}  # fmt: skip
+            "floor": args.floor, "use_velocity": not args.no_velocity,
+            "coast_max_ns": round(args.bridge_gaps * 1e9)}  # fmt: skip
 
 
 def check_marker_ids(dictionary: str, origin: int, sizes: dict[int, float]) -> None:

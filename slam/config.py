@@ -89,7 +89,7 @@ class EstimatorConfig:
     recent_ns: int = 500_000_000  # the last pose predicts the next for this long
     # Past recent_ns, dead reckoning on the state's attitude and velocity carries the last pose across
     # a gap with no marker in view for this long (0: never), so that the markers first seen after it can
-    # be mapped (slam.motion). At the velocity's 0.05 m/s sigma, 3 s is 15 cm: loose enough for the
+    # be mapped (slam.motion). At the velocity's 0.05 m/s sigma, 5 s is 25 cm: loose enough for the
     # confirmation and the batch to settle them, not so loose that a wrong candidate fits.
     coast_max_ns: int = 5_000_000_000
     relinearize_threshold: float = 0.01

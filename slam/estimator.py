@@ -159,6 +159,7 @@ class MarkerSlam:
         index = len(self._frames)
         self._frames.append(FrameRecord(frame, state))
         stamp_ns = frame.stamp_ns
+        self._motion.observe(state)
         # every frame since the last located one goes through the dead reckoning (integrated per frame)
         coasted = self._motion.coast(stamp_ns, state) if self.anchored else None
         dets = [d for d in frame.detections if d.candidates]
@@ -251,6 +252,7 @@ class MarkerSlam:
                 motion_from=coasted.from_frame,
                 used_gens=used_gens,
                 motion_delta=coasted.delta,
+                prior_covariance=coasted.covariance,
             )
             last = self._motion.last
             if last is None or last.frame_index <= index:

@@ -23,6 +23,7 @@ right perturbation.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -67,12 +68,11 @@ def pose_residual(pose: Transform, predicted: Transform) -> np.ndarray:
 
 
 def attitude_delta(
-    world_R_body0: np.ndarray, world_R_body1: np.ndarray, sigma_rad: float
+    world_R_body0: np.ndarray, world_R_body1: np.ndarray, sigma0_rad: float, sigma1_rad: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """``body0_R_body1`` from two absolute attitudes (the state's roll, pitch and yaw) and its 3x3
     covariance (rad^2): each reading's error, not the gap's length (the attitude does not random-walk)."""
-    s2 = 2.0 * sigma_rad * sigma_rad
-    return world_R_body0.T @ world_R_body1, np.eye(3) * s2
+    return world_R_body0.T @ world_R_body1, np.eye(3) * (sigma0_rad**2 + sigma1_rad**2)
 
 
 def world_R_body(state: TelloState) -> np.ndarray:
@@ -105,11 +105,12 @@ class Prediction:
 
 @dataclass(frozen=True, eq=False)
 class _Coast:
-    """Dead reckoning since the track ``origin``: the attitude there, the body's travel since (in the
-    origin's body frame, m) and the stamp it has been integrated up to."""
+    """Dead reckoning since the track ``origin``: the attitude there (and its sigma, rad), the body's
+    travel since (in the origin's body frame, m) and the stamp it has been integrated up to."""
 
     origin: Track
     world_R_body0: np.ndarray
+    sigma0_rad: float
     body0_t_body: np.ndarray
     stamp_ns: int
 
@@ -135,11 +136,37 @@ class MotionFilter:
         self._fused_recent: deque[bool] = deque(maxlen=max(1, config.velocity_check_frames))
         self._velocity_trusted = True
         self._coast: _Coast | None = None
+        self._states: deque[TelloState] = deque(maxlen=2)  # the last two states, for the attitude's rate
 
     @property
     def velocity_trusted(self) -> bool:
         """False once the state's velocity has disagreed with the camera too often (it is then unused)."""
         return self._velocity_trusted
+
+    def observe(self, state: TelloState | None) -> None:
+        """A state as it comes (each is given with every frame until the next): the last two give the
+        rate at which ``attitude_at`` carries the attitude to a frame's stamp."""
+        if state is not None and (not self._states or state.stamp_ns > self._states[-1].stamp_ns):
+            self._states.append(state)
+
+    def attitude_at(self, stamp_ns: int, state: TelloState) -> tuple[np.ndarray, float]:
+        """``world_R_body`` at ``stamp_ns`` and its sigma per axis (rad): the state's attitude carried
+        forward at the rate of the last two states. The state comes at 10 Hz, so a frame's is up to
+        100 ms old, and at the end of a turn (65 deg/s on the robustness matrix's floor loops) that is
+        4 deg, which a dead-reckoned keyframe would give every marker mapped from it."""
+        world_R_body1 = world_R_body(state)
+        sigma = self.config.attitude_sigma_rad
+        states = self._states
+        if len(states) < 2 or states[-1].stamp_ns != state.stamp_ns:
+            return world_R_body1, sigma
+        dt_s = (states[1].stamp_ns - states[0].stamp_ns) * 1e-9
+        ahead_s = (stamp_ns - state.stamp_ns) * 1e-9
+        if not 0 < dt_s <= 0.5 or not 0 < ahead_s <= 0.5:
+            return world_R_body1, sigma
+        rate = so3_log(world_R_body(states[0]).T @ world_R_body1) / dt_s  # body rates, rad/s
+        turn = rate * ahead_s
+        # the rate changes too (a turn ends): half the carried angle as its uncertainty
+        return world_R_body1 @ so3_exp(turn), math.hypot(sigma, 0.5 * float(np.linalg.norm(turn)))
 
     def track(
         self,
@@ -152,7 +179,11 @@ class MotionFilter:
         """Frame ``frame_index`` was located: the next frame is predicted from it (and a gap after it
         coasted from it, given the ``state`` it came with)."""
         self.last = Track(stamp_ns, internal_T_cam, covariance, frame_index)
-        self._coast = None if state is None else _Coast(self.last, world_R_body(state), np.zeros(3), stamp_ns)
+        if state is None:
+            self._coast = None
+            return
+        world_R_body0, sigma0 = self.attitude_at(stamp_ns, state)
+        self._coast = _Coast(self.last, world_R_body0, sigma0, np.zeros(3), stamp_ns)
 
     def coast(self, stamp_ns: int, state: TelloState | None) -> Prediction | None:
         """Dead reckoning from the last located frame to ``stamp_ns`` (see the module): every frame after
@@ -165,10 +196,10 @@ class MotionFilter:
         if stamp_ns < c.stamp_ns or stamp_ns - c.origin.stamp_ns > cfg.coast_max_ns:
             self._coast = None if stamp_ns >= c.stamp_ns else c
             return None
-        world_R_body1 = world_R_body(state)
-        body0_R_body1, cov_r = attitude_delta(c.world_R_body0, world_R_body1, cfg.attitude_sigma_rad)
+        world_R_body1, sigma1 = self.attitude_at(stamp_ns, state)
+        body0_R_body1, cov_r = attitude_delta(c.world_R_body0, world_R_body1, c.sigma0_rad, sigma1)
         travel = c.body0_t_body + body0_R_body1 @ np.asarray(state.velocity_mps) * ((stamp_ns - c.stamp_ns) * 1e-9)
-        self._coast = c = _Coast(c.origin, c.world_R_body0, travel, stamp_ns)
+        self._coast = c = _Coast(c.origin, c.world_R_body0, c.sigma0_rad, travel, stamp_ns)
         gap_s = (stamp_ns - c.origin.stamp_ns) * 1e-9
         if gap_s <= 0 or not np.all(np.isfinite(c.origin.covariance)):
             return None

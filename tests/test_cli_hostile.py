@@ -324,6 +324,8 @@ build-marker-sizes-twice | --marker-sizes: id 3 is given twice | @build --marker
 build-origin | --origin: marker 100 is not in DICT_7X7_100 (0..99) | @build --origin 100
 build-border-margin-big | --border-margin: must be a finite number in [0, 0.25] of the image's width and height, got 0.5 | @build --border-margin 0.5
 build-border-margin-negative | --border-margin: must be a finite number in [0, 0.25] of the image's width and height, got -0.01 | @build --border-margin -0.01
+build-bridge-gaps-negative | --bridge-gaps: must be a finite number in [0, 30] s, got -1 | @build --bridge-gaps -1
+slam-bridge-gaps-inf | --bridge-gaps: must be a finite number in [0, 30] s, got inf | @slam --bridge-gaps inf
 build-dictionary | --dictionary: unknown dictionary 'DICT_6X6_7' | @build --dictionary DICT_6X6_7
 build-map-dir | --map: {dir} is a directory, not a file to write | map build {image} --camera {camera} --map {dir}
 build-map-nofolder | --map: {out}/no/m.yaml: the folder {out}/no does not exist | map build {image} --camera {camera} --map {out}/no/m.yaml

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from slam.cliargs import estimator_settings
 from tellonav.bus import DEFAULT_ENDPOINT
 from tellonav.cli import build_parser
 from tellonav.cliargs import DEFAULT_CAMERA, DEFAULT_SEED, bus_config_from_args, default_log_path, log_path_from_args
@@ -82,12 +83,17 @@ def test_camera_defaults_to_the_tellos_everywhere() -> None:
 
 
 def test_map_build_and_slam_share_the_marker_and_estimator_options() -> None:
-    shared = ("dictionary", "marker_size", "marker_sizes", "border_margin", "origin", "origin_mount", "floor")
+    shared = (
+        "dictionary", "marker_size", "marker_sizes", "border_margin", "origin", "origin_mount", "floor", "bridge_gaps"
+    )
     build, slam = vars(parse("map build")), vars(parse("slam"))
     assert {k: build[k] for k in shared} == {k: slam[k] for k in shared}
     words = ["--marker-sizes", "3=0.15", "--origin", "4", "--origin-mount", "wall", "--no-velocity"]
     assert parse("map build", *words).marker_sizes == parse("slam", *words).marker_sizes == {3: 0.15}
     assert (parse("map build").method, parse("slam").method) == ("batch", "isam2")
+    # the estimator gets the seconds of dead reckoning as its nanoseconds
+    assert estimator_settings(parse("map build", "--bridge-gaps", "0"))["coast_max_ns"] == 0
+    assert estimator_settings(parse("slam", "--bridge-gaps", "2.5"))["coast_max_ns"] == 2_500_000_000
 
 
 @pytest.mark.parametrize("words", [[], ["--drone", "127.0.0.1", "--replay", "x.mcap"]])

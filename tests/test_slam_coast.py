@@ -4,6 +4,7 @@ every corner and the markers after it were never mapped)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -59,7 +60,7 @@ def test_the_coast_follows_a_turn_from_the_attitude_and_its_sigma_grows_with_the
     # the velocity rounded to dm/s carries the camera round the turn within its sigma (3 s: 15 cm)
     assert max(errors) < 0.08, max(errors)
     assert all(e < 3 * s + 0.01 for e, s in zip(errors, sigmas, strict=True))
-    assert all(b > a for a, b in zip(sigmas, sigmas[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(sigmas))
     assert 0.12 < sigmas[-1] < 0.2
     # the delta the batch links the frames by is the same motion
     assert p.delta is not None
@@ -126,6 +127,11 @@ def test_markers_first_seen_after_a_gap_enter_the_map():
     # is up to 0.05 m/s, 7.5 cm over the 1.5 s gap (its sigma), and nothing after the gap can tell
     off = [m.marker(i).world_T_marker.distance_to(course.marker(i).world_T_marker) for i in after]
     assert max(off) < 0.08, off
+    # and the map says so: their covariance (translation, marker frame) covers the error, where a marker
+    # mapped before the gap is held to millimetres
+    sd = [math.sqrt(np.trace(m.marker(i).covariance[3:, 3:])) for i in after]
+    assert all(e < 3 * s for e, s in zip(off, sd, strict=True)), (off, sd)
+    assert min(sd) > 5 * max(math.sqrt(np.trace(m.marker(i).covariance[3:, 3:])) for i in seen - {1})
     assert np.sqrt(np.mean(np.square(errs))) < 0.05
     # the batch links the frame after the gap to the one before it by the dead reckoning
     bridges = [f for f in bridged._frames if f.motion_delta is not None and f.motion_from is not None]
