@@ -263,7 +263,11 @@ def map_from_true_poses(
     return out
 
 
-def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState]) -> dict[str, Any]:
+def run_cell(
+    flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState], settings: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """One cell of one seed. ``settings``: EstimatorConfig fields for the online and batch runs
+    (``--floor``, ``--bridge-gaps``); the true-map and true-pose diagnostics do not depend on them."""
     from robust.scenes import body_T_cam
 
     cam = camera_model(lens_variant(variant.lens), body_T_cam(flight.tilt_down_deg))
@@ -286,7 +290,7 @@ def run_cell(flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloS
                 at_origin[f.stamp_ns] = isinstance(est, MarkerSlam) and est.anchored_at_origin()
         return online
 
-    est_cfg = EstimatorConfig(dictionary=flight.dictionary, origin_mount=flight.origin_mount)
+    est_cfg = EstimatorConfig(dictionary=flight.dictionary, origin_mount=flight.origin_mount, **(settings or {}))
     t0 = time.perf_counter()
     pipe = SlamPipeline(cam, det_cfg, est_cfg, maps=True)
     online = feed(pipe)
@@ -380,15 +384,18 @@ def rendered_flight(
     return {n: out[n] for n in wanted}, time.perf_counter() - t0
 
 
-def run_flight(job: tuple[str, int, list[str], float, bool, Path | None]) -> list[dict[str, Any]]:
-    kind, seed, names, max_dur, baseline, cache = job
+def run_flight(
+    job: tuple[str, int, list[str], float, bool, Path | None, dict[str, Any], str],
+) -> list[dict[str, Any]]:
+    kind, seed, names, max_dur, baseline, cache, settings, suffix = job
     flight = make_flight(kind, seed, max_dur)
     rendered, t_render = rendered_flight(flight, names, max_dur, baseline, cache)
     tstates = [tello_state(s) for s in states(flight, np.random.default_rng([seed, 7]))]
     rows = []
     for name, r in rendered.items():
         v = VARIANTS[name.split("/")[0]]
-        res = run_cell(flight, v, r, tstates)
+        res = run_cell(flight, v, r, tstates, settings)
+        name += suffix
         row = {
             "kind": kind,
             "seed": seed,
@@ -467,6 +474,14 @@ def main() -> int:
     ap.add_argument(
         "--cache", type=Path, default=None, help="keep each flight's detections here and reuse them (same detector)"
     )
+    ap.add_argument("--floor", action="store_true", help="the estimator's --floor (rows named <variant>/floor)")
+    ap.add_argument(
+        "--bridge-gaps",
+        type=float,
+        default=None,
+        metavar="S",
+        help="the estimator's --bridge-gaps (rows <variant>/bridgeS)",
+    )
     args = ap.parse_args()
     if args.table:
         lines, worst = table(json.loads(args.table.read_text()))
@@ -474,8 +489,16 @@ def main() -> int:
         print(f"\nworst cell (median against its target): {worst[0]} / {worst[1]}: {worst[2]} at {worst[3]:.2f}x")
         return 0
     names = [n for n in args.variants.split(",") if n]
+    settings: dict[str, Any] = {}
+    suffix = ""
+    if args.floor:
+        settings["floor"] = True
+        suffix += "/floor"
+    if args.bridge_gaps is not None:
+        settings["coast_max_ns"] = round(args.bridge_gaps * 1e9)
+        suffix += f"/bridge{args.bridge_gaps:g}"
     jobs = [  # every kind's first seed first: a run cut short still covers every kind
-        (k, s, names, args.max_duration, args.baseline, args.cache)
+        (k, s, names, args.max_duration, args.baseline, args.cache, settings, suffix)
         for s in range(args.first_seed, args.first_seed + args.seeds)
         for k in args.kinds.split(",")
     ]
