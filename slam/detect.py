@@ -23,7 +23,7 @@ import numpy as np
 
 from slam.edges import (
     EdgeRefineConfig,
-    border_bias_cells,
+    border_bias_px,
     inner_white_cells,
     refine_corners_by_edges_batch,
     widen_outline,
@@ -191,7 +191,7 @@ class MarkerDetector:
                 if self._edge.ring_bias:
                     white = np.stack([inner_white_cells(self.config.dictionary, k) for k in inner])
                     cells = self._edge.cells
-                    bias = border_bias_cells(gray, refined, white, camera, cells, self._edge)
-                    refined = widen_outline(refined, bias, camera, cells)
+                    bias_px = border_bias_px(gray, refined, white, camera, cells, self._edge)
+                    refined = widen_outline(refined, bias_px, camera)
                 found.update(zip(inner, refined, strict=True))
         return detections_from_corners(found, camera, stamp_ns, (w, h), self.config)

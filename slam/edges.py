@@ -9,8 +9,10 @@ adjacent lines. All edges of all markers of a frame are refined at once (``refin
 Border-width correction (``EdgeRefineConfig.ring_bias``, on): a real camera blurs in linear light and
 stores grey levels through a gamma, so a half-way crossing lies on the ink side of the true edge (about
 0.45 sigma of the blur at gamma 2.2) and every outline comes out small. The frame's bias is measured from
-the black border's inner edges, which it moves the other way (``border_bias_cells``), and the outlines
-are widened by it (``widen_outline``); on a picture without the bias (the simulator's) it measures ~0.
+the black border's inner edges, which it moves the other way (``border_bias_px``), and the outlines
+are widened by it (``widen_outline``), in pixels: the blur is the camera's, so a marker too small or too
+foreshortened to be read takes the bias the frame's larger ones show. On a picture without the bias (the
+simulator's) it measures ~0.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class EdgeRefineConfig:
     min_reach_px: float = 3.5  # an intensity profile reaches at least this far each side of the edge ...
     max_reach_px: float = 8.0  # ... and at most this far
     max_reach_cells: float = 1.5  # ... and at most this many border cells (wins over min_reach_px)
-    # the edges' bias from blur under a gamma, measured from the border's width (``border_bias_cells``)
+    # the edges' bias from blur under a gamma, measured from the border's width (``border_bias_px``)
     ring_bias: bool = True
     min_ring_cell_px: float = 5.0  # sides whose cells are less deep than this read no inner edges ...
     min_ring_samples: int = 12  # ... and fewer edge profiles than this in a frame give no bias
@@ -246,7 +248,7 @@ def inner_white_cells(dictionary: str, marker_id: int) -> np.ndarray:
 _SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], np.float32)  # TL TR BR BL, x right, y down
 
 
-def border_bias_cells(
+def border_bias_px(
     gray: np.ndarray,
     corners_px: np.ndarray,
     inner_white: np.ndarray,
@@ -254,8 +256,8 @@ def border_bias_cells(
     cells: int,
     config: EdgeRefineConfig | None = None,
 ) -> float:
-    """How far (in border cells) the frame's outer edges were found inside the true outline: measured
-    from the black border's width, which the same bias narrows by twice as much.
+    """How far (in pixels) the frame's outer edges were found inside the true outline: measured from
+    the black border's width, which the same bias narrows by twice as much.
 
     A camera blurs in linear light and stores grey levels through a gamma (sRGB ~2.2): a blurred edge
     between ink and paper then crosses half-way between its grey levels on the ink side of the true
@@ -263,13 +265,17 @@ def border_bias_cells(
     zone's paper) move inward by it, its inner edges (ink to a white data cell) outward: the border,
     one cell wide, comes out ``1 - 2 b (1 - 1/cells)`` of the found outline's cells. The inner edges are
     read where a white data cell touches the border, across the middle of the cell, on sides whose cells
-    are at least ``min_ring_cell_px`` deep; the median over the frame is the bias (one camera,
-    one blur), 0 when fewer than ``min_ring_samples`` profiles have an edge."""
+    are at least ``min_ring_cell_px`` deep. Each profile's bias is turned into pixels by its side's cell
+    depth: the blur is the camera's, a few tenths of a pixel whatever the marker's size, so the median
+    over the frame applies as well to the markers too small (or too foreshortened) to be read, which a
+    bias in cells would under-correct by their cells' smaller size. 0 when fewer than
+    ``min_ring_samples`` profiles have an edge."""
     cfg = config or EdgeRefineConfig()
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
     depth = np.linspace(0.5, 1.5, _PROFILE_TAPS) / cells  # mid-border to mid-cell, in square units
     along_f = np.array([0.35, 0.5, 0.65])
     paths = []
+    cell_px = []  # per profile: its side's cell depth (px)
     for k in range(c.shape[0]):
         if not np.all(np.isfinite(c[k])):
             continue
@@ -287,6 +293,7 @@ def border_bias_cells(
             x, y = ((a, b), (1 - b, a), (1 - a, 1 - b), (b, 1 - a))[side]
             pts = np.stack([x, y], -1).reshape(-1, 1, 2)
             paths.append(cv2.perspectiveTransform(pts, square_to_image).reshape(-1, 2))
+            cell_px.append(np.full(a.shape[0], across_px[side] / cells))
     if not paths:
         return 0.0
     grid = _distort(np.concatenate(paths), camera).reshape(-1, _PROFILE_TAPS, 2).astype(np.float32)
@@ -295,23 +302,29 @@ def border_bias_cells(
     ok &= contrast > cfg.min_contrast
     if ok.sum() < cfg.min_ring_samples:
         return 0.0
-    width = 1.0 + 0.5 * float(np.median(o_tap[ok]))  # the border's width, in the found outline's cells
-    bias = (1.0 - width) / (2.0 * (1.0 - 1.0 / cells))
-    return float(np.clip(bias, -cfg.max_ring_bias_cells, cfg.max_ring_bias_cells))
+    width = 1.0 + 0.5 * o_tap[ok]  # each profile's border width, in the found outline's cells
+    bias_cells = np.clip((1.0 - width) / (2.0 * (1.0 - 1.0 / cells)), -cfg.max_ring_bias_cells, cfg.max_ring_bias_cells)
+    return float(np.median(bias_cells * np.concatenate(cell_px)[ok]))
 
 
-def widen_outline(corners_px: np.ndarray, bias_cells: float, camera: CameraModel, cells: int) -> np.ndarray:
-    """Corners (M, 4, 2) of outlines grown by ``bias_cells`` border cells on every side (in the marker's
-    plane: through the homography of each outline, in undistorted coordinates)."""
+def widen_outline(corners_px: np.ndarray, bias_px: float, camera: CameraModel) -> np.ndarray:
+    """Corners (M, 4, 2) of outlines whose every side is moved out by ``bias_px`` pixels (in the
+    marker's plane, through the homography of each outline in undistorted coordinates: each side by
+    ``bias_px`` over the outline's extent across it, so a foreshortened marker's short sides move as
+    far in the image as its long ones)."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
-    if bias_cells == 0.0 or c.shape[0] == 0:
+    if bias_px == 0.0 or c.shape[0] == 0:
         return c.copy()
-    e = bias_cells / cells
-    grown = np.array([[-e, -e], [1 + e, -e], [1 + e, 1 + e], [-e, 1 + e]], np.float32).reshape(-1, 1, 2)
     out = c.copy()
     for k in range(c.shape[0]):
         if not np.all(np.isfinite(c[k])):
             continue
+        side_px = np.linalg.norm(c[k] - np.roll(c[k], -1, axis=0), axis=1)
+        across_px = 0.5 * (side_px[_PREV] + side_px[_NEXT])
+        e = bias_px / np.maximum(across_px, 1e-9)  # per side (top, right, bottom, left), square units
+        grown = np.array(
+            [[-e[3], -e[0]], [1 + e[1], -e[0]], [1 + e[1], 1 + e[2]], [-e[3], 1 + e[2]]], np.float32
+        ).reshape(-1, 1, 2)
         square_to_image = cv2.getPerspectiveTransform(_SQUARE, _undistort(c[k], camera).astype(np.float32))
         out[k] = _distort(cv2.perspectiveTransform(grown, square_to_image).reshape(4, 2), camera)
     return out

@@ -70,7 +70,7 @@ def test_detected_corners_match_the_projected_truth(dictionary: str) -> None:
 def test_edges_blurred_in_linear_light_and_gamma_encoded_are_found_on_the_true_outline() -> None:
     """A camera blurs in linear light and stores sRGB-like grey levels: the half-way crossing of every
     edge then lies on the ink side, the outline shrinks (0.3-0.4 px here). The detector measures that
-    bias from the border's width (``border_bias_cells``) and widens the outline by it; on a linear
+    bias from the border's width (``border_bias_px``) and widens the outline by it; on a linear
     picture it measures none and moves nothing."""
     markers = []
     for k, (x, y, yaw) in enumerate([(0.25, 0.14, 0.3), (0.35, -0.2, 1.1), (0.05, -0.12, -0.6)]):
@@ -98,3 +98,43 @@ def test_edges_blurred_in_linear_light_and_gamma_encoded_are_found_on_the_true_o
     assert inward(2.2, False) > 0.25  # the bias is there ...
     assert abs(inward(2.2, True)) < 0.1  # ... and measured away
     assert abs(inward(1.0, True) - inward(1.0, False)) < 0.03  # a linear picture: nothing to take away
+
+
+def test_a_marker_too_small_to_read_its_border_is_widened_by_the_frames_bias_in_pixels() -> None:
+    """The blur under a gamma moves every edge by the same few tenths of a pixel, whatever the marker's
+    size: a far, foreshortened marker whose cells are too small to read its border's width takes the
+    bias the near one measured, in pixels. (In border cells, as before, it was under-corrected by its
+    cells' smaller size: the robustness matrix's corridors came out 3-5 % long.)"""
+    near = np.eye(4)
+    near[:3, 3] = [0.05, 0.0, 0.0]
+    far = np.eye(4)
+    far[:3, 3] = [0.55, 0.05, 0.0]
+    markers = [Marker(1, 0.1, near), Marker(2, 0.1, far)]
+    scene = make_scene(Room(-1.0, 2.5, -1.5, 1.5, seed=4), markers)
+    world_T_cam = _camera(22.0, 0.35)
+    linear = render_linear(scene, ray_map(LENS, 4), [world_T_cam])
+    cam = CameraModel(LENS.fx, LENS.fy, LENS.cx, LENS.cy, LENS.dist, LENS.width, LENS.height)
+    img = expose(linear, Sensor(psf_sigma_px=0.7, gamma=2.2), np.random.default_rng(2))
+
+    def inward(ring_bias: bool) -> dict[int, float]:
+        det = MarkerDetector(DetectorConfig(marker_size_m=0.1))
+        det._edge = replace(det._edge, ring_bias=ring_bias)
+        out = {}
+        for d in det.detect(img, cam, 0).detections:
+            truth = true_corners_px(LENS, world_T_cam, markers[d.marker_id - 1])
+            toward = truth.mean(axis=0) - truth
+            out[d.marker_id] = float(
+                np.mean(np.sum((d.corners_px - truth) * toward, axis=1) / np.linalg.norm(toward, axis=1))
+            )
+        assert set(out) == {1, 2}
+        return out
+
+    # the far marker's cells, across its foreshortened sides, are under the 5 px the border needs
+    found = MarkerDetector(DetectorConfig(marker_size_m=0.1)).detect(img, cam, 0)
+    c = {d.marker_id: d.corners_px for d in found.detections}
+    assert min(np.linalg.norm(c[2] - np.roll(c[2], -1, axis=0), axis=1)) / 9 < 5.0
+    assert min(np.linalg.norm(c[1] - np.roll(c[1], -1, axis=0), axis=1)) / 9 > 5.0
+    before, after = inward(False), inward(True)
+    assert before[2] > 0.2 and before[1] > 0.2
+    assert abs(after[1]) < 0.1
+    assert abs(after[2]) < 0.08, (before, after)  # in cells it took 0.12 px, a third of its bias
