@@ -1,7 +1,9 @@
 """Robustness matrix (issue 11): the SLAM on footage from a renderer it was never tuned on.
 
     .venv/bin/python benchmarks/bench_robustness.py [--kinds floor_loop,walls] [--seeds 3] \\
-        [--variants mild-h264,strong-png] [--max-duration 20] [--jobs 2] [--json out.json]
+        [--variants mild-h264,strong-png] [--max-duration 20] [--jobs 2] [--json out.json] \\
+        [--cache DIR] [--floor] [--bridge-gaps S]
+    .venv/bin/python benchmarks/bench_robustness.py --table out.json [--against before.json]
 
 Scenes, paths and cameras come from ``benchmarks/robust`` (its own renderer: OpenCV's marker images,
 a full OpenCV lens, supersampled, optical and motion blur, gamma, shot and read noise, H.264 / MPEG-4 /
@@ -460,6 +462,51 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
     return lines, worst
 
 
+def comparison(before: list[dict[str, Any]], after: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines: each cell of ``after`` beside the same cell of ``before`` (median / worst seed,
+    cm; the shares of frames localised and of markers mapped as medians), and how many cells meet all
+    four targets."""
+    lines = [
+        "| kind | variant | seeds | localised | mapped | batch ATE | batch map | online ATE | online map "
+        "| true-map ATE | true-pose map |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def stat(rs: list[dict[str, Any]], key: str) -> tuple[float, float]:
+        vals = np.array([float(r.get(key, math.nan)) for r in rs]) * 100
+        return (float(np.nanmedian(vals)), float(np.nanmax(vals))) if len(vals) else (math.nan, math.nan)
+
+    cells = sorted(
+        {(str(r["kind"]), str(r["variant"])) for r in after},
+        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1].split("/")[0]), c[1]),
+    )
+    met = 0
+    for kind, var in cells:
+        rb = [r for r in after if r["kind"] == kind and r["variant"] == var]
+        ra = [r for r in before if r["kind"] == kind and r["variant"] == var]
+
+        def share(key: str, ra: list[dict[str, Any]] = ra, rb: list[dict[str, Any]] = rb) -> str:
+            a = np.nanmedian([float(r.get(key, math.nan)) for r in ra]) if ra else math.nan
+            return f"{a:.0%} → {np.nanmedian([float(r.get(key, math.nan)) for r in rb]):.0%}"
+
+        def both(key: str, ra: list[dict[str, Any]] = ra, rb: list[dict[str, Any]] = rb) -> str:
+            (ma, wa), (mb, wb) = stat(ra, key), stat(rb, key)
+            return f"{ma:.2f} / {wa:.2f} → **{mb:.2f}** / {wb:.2f}"
+
+        def one(key: str, rb: list[dict[str, Any]] = rb) -> str:
+            m, w = stat(rb, key)
+            return f"{m:.2f} / {w:.2f}"
+
+        met += all(stat(rb, k)[0] <= t for k, t in TARGETS_CM.items())
+        lines.append(
+            f"| {kind} | {var} | {len(ra)} → {len(rb)} | {share('localised')} | {share('mapped')} | "
+            f"{both('batch_ate')} | {both('batch_map')} | {one('online_ate')} | {one('online_map')} | "
+            f"{one('truemap_ate')} | {one('truepose_map')} |"
+        )
+    lines.append(f"\ncells whose medians meet all four targets: {met} of {len(cells)}")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--kinds", default=",".join(KINDS))
@@ -471,6 +518,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--baseline", action="store_true", help="also each variant without the border-width correction")
     ap.add_argument("--table", type=Path, default=None, help="only print the table of a --json file")
+    ap.add_argument("--against", type=Path, default=None, help="with --table: beside this earlier --json file's cells")
     ap.add_argument(
         "--cache", type=Path, default=None, help="keep each flight's detections here and reuse them (same detector)"
     )
@@ -483,6 +531,9 @@ def main() -> int:
         help="the estimator's --bridge-gaps (rows <variant>/bridgeS)",
     )
     args = ap.parse_args()
+    if args.table and args.against:
+        print("\n".join(comparison(json.loads(args.against.read_text()), json.loads(args.table.read_text()))))
+        return 0
     if args.table:
         lines, worst = table(json.loads(args.table.read_text()))
         print("\n".join(lines))
