@@ -224,7 +224,8 @@ class MarkerSlam:
     def _settle_coasted(self, work: _MapWork) -> PoseEstimate | None:
         """A dead-reckoned frame's map update: new markers confirmed from its pose enter in a keyframe held
         by a prior at that pose with the dead reckoning's covariance (nothing else in the graph sees
-        them yet), which the batch replaces by the dead reckoning's link to the frame before the gap.
+        them yet); the batch links it to the frame before the gap by the dead reckoning instead, and
+        keeps the prior only where it cannot (that frame not in the batch, or the velocity dropped).
         Nothing is published from it: the pose is not the corners', and a controller should not be
         steered by it."""
         coasted = work.coasted
