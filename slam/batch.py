@@ -36,9 +36,8 @@ from tellonav.messages import TelloState
 class FrameRecord:
     """One frame as the estimator saw it and what it made of it, kept for the batch: its detections and
     state, its ``internal_T_cam`` (None: not located), the keyframe it became, the frame whose pose the
-    velocity predicted it from (when they agreed) with that motion (``cam0_T_cam1`` and its covariance;
-    None: the state's velocity over the interval, ``MotionFilter.delta``), and the key generation of
-    each marker it used."""
+    velocity predicted it from (when they agreed) with that motion (``cam0_T_cam1`` and its covariance,
+    which the batch links the two by), and the key generation of each marker it used."""
 
     detections: FrameDetections
     state: TelloState | None
@@ -100,13 +99,9 @@ def batch_optimize(
         assert rec.internal_T_cam is not None  # chosen frames are located
         values.insert(key, factors.to_pose3(rec.internal_T_cam))
         graph.add_observations(nodes, key, obs, sigma_px)
-        if motion.velocity_trusted and rec.motion_from in in_batch and rec.state is not None:
-            n0 = rec.motion_from
-            if rec.motion_delta is not None:
-                delta, q = rec.motion_delta
-            else:
-                delta, q = motion.delta(rec.state, rec.detections.stamp_ns - frames[n0].detections.stamp_ns)
-            nodes.add(factors.motion_factor(factors.frame_key(n0), key, delta, q))
+        if motion.velocity_trusted and rec.motion_from in in_batch and rec.motion_delta is not None:
+            delta, q = rec.motion_delta
+            nodes.add(factors.motion_factor(factors.frame_key(rec.motion_from), key, delta, q))
         elif rec.prior_covariance is not None:
             noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(rec.prior_covariance, dtype=np.float64))
             nodes.add(gtsam.PriorFactorPose3(key, factors.to_pose3(rec.internal_T_cam), noise))

@@ -255,9 +255,7 @@ class MarkerSlam:
                 motion_delta=coasted.delta,
                 prior_covariance=coasted.covariance,
             )
-            last = self._motion.last
-            if last is None or last.frame_index <= index:
-                self._motion.track(stamp_ns, internal_T_cam, coasted.covariance, index, state)
+            self._track_settled(stamp_ns, internal_T_cam, coasted.covariance, index, state)
         self._frames[index] = rec
         return None
 
@@ -298,10 +296,17 @@ class MarkerSlam:
             frame, state, fused.internal_T_cam, keyframe_index, fused.motion_from, used_gens, fused.motion_delta
         )
         self._frames[index] = rec
-        last = self._motion.last
-        if last is None or last.frame_index <= index:  # a newer frame located meanwhile goes on from its own
-            self._motion.track(stamp_ns, fused.internal_T_cam, fused.covariance, index, state)
+        self._track_settled(stamp_ns, fused.internal_T_cam, fused.covariance, index, state)
         return self._output(stamp_ns, fused.internal_T_cam, fused.covariance, rec.used_ids, keyframe, own.rms_px)
+
+    def _track_settled(
+        self, stamp_ns: int, internal_T_cam: Transform, covariance: np.ndarray, index: int, state: TelloState | None
+    ) -> None:
+        """The motion model goes on from frame ``index`` as its map update left it, unless a newer frame
+        was located meanwhile (that one goes on from its own pose)."""
+        last = self._motion.last
+        if last is None or last.frame_index <= index:
+            self._motion.track(stamp_ns, internal_T_cam, covariance, index, state)
 
     def _track_on_pending(
         self, index: int, dets: list[MarkerDetection], up_cam: np.ndarray | None

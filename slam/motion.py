@@ -99,7 +99,7 @@ class Prediction:
     internal_T_cam: Transform
     covariance: np.ndarray
     from_frame: int
-    delta: tuple[Transform, np.ndarray] | None = None
+    delta: tuple[Transform, np.ndarray]
     coasted: bool = False
 
 
@@ -193,8 +193,10 @@ class MotionFilter:
         cfg = self.config
         if c is None or state is None or not (cfg.use_velocity and self._velocity_trusted):
             return None
-        if stamp_ns < c.stamp_ns or stamp_ns - c.origin.stamp_ns > cfg.coast_max_ns:
-            self._coast = None if stamp_ns >= c.stamp_ns else c
+        if stamp_ns < c.stamp_ns:  # older than what is integrated already: nothing to add
+            return None
+        if stamp_ns - c.origin.stamp_ns > cfg.coast_max_ns:  # the gap is too long: it ends for good
+            self._coast = None
             return None
         world_R_body1, sigma1 = self.attitude_at(stamp_ns, state)
         body0_R_body1, cov_r = attitude_delta(c.world_R_body0, world_R_body1, c.sigma0_rad, sigma1)
