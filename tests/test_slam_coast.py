@@ -9,7 +9,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from test_slam_estimator import CAM, floor_path, frames_for, u9, velocities
+from test_slam_estimator import CAM, floor_path, frames_for, state_for, u9, velocities
 
 from slam.estimator import EstimatorConfig, MarkerSlam
 from slam.motion import MotionFilter
@@ -18,14 +18,15 @@ from tellonav.messages import TelloState
 
 
 def _state(world_T_body: Transform, stamp_ns: int, v_world, rng: np.random.Generator | None = None) -> TelloState:
-    """What a Tello reports at this body pose: attitude, and the body velocity (FLU); with ``rng`` as
-    the SDK rounds them (whole degrees, whole dm/s) after a little sensor noise."""
-    roll, pitch, yaw = world_T_body.rpy()
-    v = world_T_body.R.T @ np.asarray(v_world, dtype=np.float64)
-    if rng is not None:
-        roll, pitch, yaw = (math.radians(round(math.degrees(a) + rng.normal(0, 0.2))) for a in (roll, pitch, yaw))
-        v = np.round(10.0 * (v + rng.normal(0, 0.02, 3))) / 10.0
-    return TelloState(stamp_ns, "2.0", roll, pitch, yaw, tuple(v), (0, 0, 9.81), 0.0, 0.0, 0.0, 1.0, 0.0, 20, 25)
+    """What a Tello reports at this body pose (``state_for``); with ``rng`` as the SDK rounds it (whole
+    degrees, whole dm/s) after a little sensor noise."""
+    s = state_for(world_T_body * CAM.body_T_cam, stamp_ns, velocity_world_mps=v_world)
+    if rng is None:
+        return s
+    attitude = (s.roll_rad, s.pitch_rad, s.yaw_rad)
+    roll, pitch, yaw = (math.radians(round(math.degrees(a) + rng.normal(0, 0.2))) for a in attitude)
+    v = np.round(10.0 * (np.asarray(s.velocity_mps) + rng.normal(0, 0.02, 3))) / 10.0
+    return replace(s, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, velocity_mps=tuple(v))
 
 
 def _turning_flight(n: int, dt_s: float, speed_mps: float, yaw_rate_radps: float) -> list[Transform]:
