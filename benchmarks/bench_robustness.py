@@ -426,6 +426,14 @@ def run_flight(
 COLS = ("online_ate", "online_map", "batch_ate", "batch_map", "truemap_ate", "truepose_map")
 
 
+def _cells(rows: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The (kind, variant) cells of ``rows``, in the order of KINDS and VARIANTS."""
+    return sorted(
+        {(str(r["kind"]), str(r["variant"])) for r in rows},
+        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1].split("/")[0]), c[1]),
+    )
+
+
 def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, float]]:
     """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
     lines = [
@@ -434,10 +442,7 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     worst = ("", "", "", -1.0)
-    cells = sorted(
-        {(str(r["kind"]), str(r["variant"])) for r in rows},
-        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1].split("/")[0]), c[1]),
-    )
+    cells = _cells(rows)
     for kind, var in cells:
         rs = [r for r in rows if r["kind"] == kind and r["variant"] == var]
         parts = []
@@ -476,10 +481,7 @@ def comparison(before: list[dict[str, Any]], after: list[dict[str, Any]]) -> lis
         vals = np.array([float(r.get(key, math.nan)) for r in rs]) * 100
         return (float(np.nanmedian(vals)), float(np.nanmax(vals))) if len(vals) else (math.nan, math.nan)
 
-    cells = sorted(
-        {(str(r["kind"]), str(r["variant"])) for r in after},
-        key=lambda c: (KINDS.index(c[0]), list(VARIANTS).index(c[1].split("/")[0]), c[1]),
-    )
+    cells = _cells(after)
     met = 0
     for kind, var in cells:
         rb = [r for r in after if r["kind"] == kind and r["variant"] == var]
