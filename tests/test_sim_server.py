@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 
 import av
 import cv2
 import pytest
-from conftest import REPO
+from conftest import REPO, free_udp_port, start_tellonav, stop_process
 
 from tellonav.camera import load_camera
 from tellonav.cli import build_parser, main
@@ -204,3 +205,22 @@ def test_cli_sim_serves_and_registers_its_own_record_subcommand(
     assert cfg.drone.sdk == "2.0" and cfg.faults.command_loss == 0.0
     assert main(["sim"]) == 1  # no course: a clear error, not a traceback
     assert "--course" in capsys.readouterr().err
+
+
+@pytest.mark.process
+def test_the_served_sim_lowers_its_own_cpu_priority_by_nice() -> None:
+    """It renders what a real Tello renders on board, so the ground-station processes go first."""
+    assert build_parser().parse_args(["sim", "--course", "c.yaml"]).nice == 10
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["sim", "--course", "c.yaml", "--nice", "20"])
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    for nice in (0, 7):
+        sim = start_tellonav("sim", "--course", "config/courses/walls.yaml", "--address", "127.0.0.4",
+                             "--cmd-port", "0", "--state-port", str(free_udp_port()),
+                             "--video-port", str(free_udp_port()), "--nice", str(nice))
+        try:
+            line = sim.stdout.readline() if sim.stdout else ""
+            assert "serving" in line, line
+            assert os.getpriority(os.PRIO_PROCESS, sim.pid) == min(ours + nice, 19)
+        finally:
+            stop_process(sim, timeout_s=5)

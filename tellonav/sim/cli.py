@@ -7,6 +7,7 @@ into a flight log (:mod:`tellonav.sim.record`, imported only when it runs). Both
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -142,6 +143,10 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth-csv", help="write the ground truth here: stamp_ns,x,y,z,qx,qy,qz,qw (world_T_body)")
     p.add_argument("--truth-hz", type=in_range(limits.TRUTH_HZ), default=20.0,
                    help=f"ground-truth rate, simulated Hz, {limits.TRUTH_HZ}")
+    p.add_argument("--nice", type=in_range(limits.NICE), default=limits.DEFAULT_NICE,
+                   help=f"lower this process's CPU priority by N, {limits.NICE}: a real Tello renders and encodes "
+                        "its video on board, so on a shared machine the SLAM service and controller it serves go "
+                        f"first (default {limits.DEFAULT_NICE}; 0 keeps the priority)")
 
 
 def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -202,6 +207,7 @@ def run_sim(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
     writer = TruthCsvWriter(args.truth_csv) if args.truth_csv else None
+    _lower_priority(args.nice)
     try:
         server = SimServer(course, camera, config, observer=writer)
         if writer is not None:
@@ -212,6 +218,14 @@ def run_sim(args: argparse.Namespace) -> int:
             writer.close()
     print("tellonav sim: stopped", file=sys.stderr, flush=True)
     return 0
+
+
+def _lower_priority(nice: int) -> None:
+    """``os.nice``: the renderer's 30 frames a second take most of a core; on a 2-core machine at the
+    same priority it delayed the SLAM service's frames (``make demo``: frame -> pose p99 26-27 ms at
+    nice 0, 18-19 ms at nice 10). Where the platform has no ``os.nice`` the priority stays."""
+    if nice > 0 and hasattr(os, "nice"):
+        os.nice(nice)
 
 
 def _serve(server: SimServer, name: str, stop: threading.Event) -> None:

@@ -15,6 +15,8 @@ FPS = Range(1.0, 120.0, "frames/s")
 KEYFRAME_INTERVAL = Range(1, 600, "frames", integer=True)
 VIDEO_LATENCY = Range(0.0, 10.0, "s")
 TRUTH_HZ = Range(1.0, 1000.0, "Hz")
+NICE = Range(0, 19, "(niceness added)", integer=True)
+DEFAULT_NICE = 10
 
 # The drone.
 BATTERY = Range(0.0, 100.0, "%")
