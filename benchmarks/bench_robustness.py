@@ -542,6 +542,10 @@ def main() -> int:
         print(f"\nworst cell (median against its target): {worst[0]} / {worst[1]}: {worst[2]} at {worst[3]:.2f}x")
         return 0
     names = [n for n in args.variants.split(",") if n]
+    kinds = [k for k in args.kinds.split(",") if k]
+    for option, given, known in (("--variants", names, list(VARIANTS)), ("--kinds", kinds, list(KINDS))):
+        if unknown := [n for n in given if n not in known]:
+            ap.error(f"{option}: unknown {', '.join(unknown)} (known: {', '.join(known)})")
     settings: dict[str, Any] = {}
     suffix = ""
     if args.floor:
@@ -553,7 +557,7 @@ def main() -> int:
     jobs = [  # every kind's first seed first: a run cut short still covers every kind
         (k, s, names, args.max_duration, args.baseline, args.cache, settings, suffix)
         for s in range(args.first_seed, args.first_seed + args.seeds)
-        for k in args.kinds.split(",")
+        for k in kinds
     ]
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
