@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from slam_flights import CACHE, REPO, Flight, load_flight, marker_errors, record, with_corner_noise
+from slam_flights import CACHE, REPO, Flight, load_flight, map_scale, marker_errors, record, with_corner_noise
 
 from slam.chain import ChainConfig, ChainSlam
 from slam.estimator import EstimatorConfig, MarkerSlam
@@ -92,6 +92,7 @@ def run(name: str, flight: Flight, frames, floor: bool, corner_sigma_px: float =
         res[f"pos_{label}"] = pos
         res[f"ang_{label}"] = ang
         res[f"map_{label}"] = m
+        res[f"scale_{label}"] = map_scale(flight.course, m.markers)
     return res
 
 
@@ -110,8 +111,9 @@ def report(r: dict[str, object]) -> None:
         if pos:
             mean_cm, max_cm = 100 * np.mean(list(pos.values())), 100 * max(pos.values())
             mean_deg = math.degrees(np.mean(list(ang.values())))
+            scale_pct = 100 * (float(r[f"scale_{label}"]) - 1)
             print(f"   markers {label:6s}: {len(pos):2d} mapped, position error mean {mean_cm:.2f} cm"
-                  f" (max {max_cm:.2f}), orientation mean {mean_deg:.2f}°")
+                  f" (max {max_cm:.2f}), orientation mean {mean_deg:.2f}°, scale {scale_pct:+.2f} %")
 
 
 def corridor_figures(r: dict[str, object], course, noise_px: float) -> None:

@@ -6,6 +6,7 @@ back frame by frame: decoded image, the newest state, and the simulator's truth 
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -106,6 +107,24 @@ def marker_errors(course: Course, markers) -> tuple[dict[int, float], dict[int, 
         pos[m.marker_id] = float(np.linalg.norm(m.world_T_marker.t - t.t))
         ang[m.marker_id] = float(m.world_T_marker.angle_to(t))
     return pos, ang
+
+
+def map_scale(course: Course, markers) -> float:
+    """How large the estimated map is against the course: 1.005 is 0.5 % too large (the inverse of the
+    scale of the similarity, Umeyama's, that best fits the estimate onto the course). NaN with fewer
+    than three markers of the course."""
+    from tellonav.tools.evaluation import umeyama
+
+    pairs = []
+    for m in markers:
+        try:
+            pairs.append((m.world_T_marker.t, course.marker(m.marker_id).world_T_marker.t))
+        except KeyError:
+            continue
+    if len(pairs) < 3:
+        return math.nan
+    est, ref = (np.array([p[i] for p in pairs], dtype=np.float64) for i in (0, 1))
+    return 1.0 / float(umeyama(est, ref, True)[2])
 
 
 def detection_only(d: MarkerDetection) -> MarkerDetection:
