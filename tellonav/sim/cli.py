@@ -222,8 +222,8 @@ def run_sim(args: argparse.Namespace) -> int:
 
 def _lower_priority(nice: int) -> None:
     """``os.nice``: the renderer's 30 frames a second take most of a core; on a 2-core machine at the
-    same priority it delayed the SLAM service's frames (``make demo``: frame -> pose p99 26-27 ms at
-    nice 0, 18-19 ms at nice 10). Where the platform has no ``os.nice`` the priority stays."""
+    same priority it delayed the SLAM service's frames (``make demo``: frame -> pose p99 25-32 ms at
+    nice 0, 18-25 ms at nice 10). Where the platform has no ``os.nice`` the priority stays."""
     if nice > 0 and hasattr(os, "nice"):
         os.nice(nice)
 
