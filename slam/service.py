@@ -88,12 +88,33 @@ class SlamPublisher:
                 log.debug("undeclare failed: %s", e)
 
 
+class RunHistogram:
+    """Milliseconds over a whole run in ``LATENCY_BIN_MS`` bins, so that a day's flight holds no more
+    memory than a minute's; the last bin holds everything from ``LATENCY_BINS`` bins on."""
+
+    def __init__(self) -> None:
+        self._bins = np.zeros(LATENCY_BINS + 1, dtype=np.int64)
+
+    def add(self, ms: float) -> None:
+        self._bins[min(max(int(ms / LATENCY_BIN_MS), 0), LATENCY_BINS)] += 1
+
+    def percentile(self, q: float) -> float:
+        """The ``q``-th percentile (ms, the bin's middle); NaN before the first value."""
+        n = int(self._bins.sum())
+        if n == 0:
+            return float("nan")
+        rank = max(1, math.ceil(q / 100 * n))
+        return (int(np.searchsorted(np.cumsum(self._bins), rank)) + 0.5) * LATENCY_BIN_MS
+
+
 class Stats:
     """Per-frame bookkeeping for the health message and the summary (milliseconds).
 
     ``percentile`` is over the last ``window`` frames (health's, about 10 s); ``run_percentile`` over the
-    whole run, from a histogram of ``LATENCY_BIN_MS`` bins, so that a day's flight holds no more memory
-    than a minute's. ``skipped`` counts decoded pictures never estimated because a newer one was waiting.
+    whole run (``RunHistogram``). ``skipped`` counts decoded pictures never estimated because a newer one
+    was waiting. ``compute`` and ``compute_cpu`` are the whole run's detection and localisation per frame,
+    on the wall clock and in the service thread's CPU time: a wall time well over the CPU time is a frame
+    that waited for a core (another process, or OpenCV's own workers), not one that needed more work.
     """
 
     def __init__(self, window: int = 300) -> None:
@@ -103,16 +124,29 @@ class Stats:
         self.latency_ms: deque[float] = deque(maxlen=window)
         self.frame_stamps: deque[int] = deque(maxlen=window)
         self.last_localised_ns: int | None = None  # the newest localised frame's stamp
-        self._histogram = np.zeros(LATENCY_BINS + 1, dtype=np.int64)  # the last bin: LATENCY_BINS bins and over
+        self._latency = RunHistogram()
+        self.compute = RunHistogram()
+        self.compute_cpu = RunHistogram()
 
-    def add(self, stamp_ns: int, latency_ms: float, localised: bool) -> None:
+    def add(
+        self,
+        stamp_ns: int,
+        latency_ms: float,
+        localised: bool,
+        compute_ms: float | None = None,
+        compute_cpu_ms: float | None = None,
+    ) -> None:
         self.frames += 1
         self.localised += int(localised)
         if localised:
             self.last_localised_ns = stamp_ns
         self.latency_ms.append(latency_ms)
         self.frame_stamps.append(stamp_ns)
-        self._histogram[min(max(int(latency_ms / LATENCY_BIN_MS), 0), LATENCY_BINS)] += 1
+        self._latency.add(latency_ms)
+        if compute_ms is not None:
+            self.compute.add(compute_ms)
+        if compute_cpu_ms is not None:
+            self.compute_cpu.add(compute_cpu_ms)
 
     def skip(self, n: int) -> None:
         """``n`` pictures were passed over for a newer one."""
@@ -120,11 +154,7 @@ class Stats:
 
     def run_percentile(self, q: float) -> float:
         """The ``q``-th percentile of the latency over every frame so far (ms, the bin's middle)."""
-        n = int(self._histogram.sum())
-        if n == 0:
-            return float("nan")
-        rank = max(1, math.ceil(q / 100 * n))
-        return (int(np.searchsorted(np.cumsum(self._histogram), rank)) + 0.5) * LATENCY_BIN_MS
+        return self._latency.percentile(q)
 
     def fps(self) -> float:
         if len(self.frame_stamps) < 2 or self.frame_stamps[-1] == self.frame_stamps[0]:
@@ -150,12 +180,14 @@ class SlamService:
         clock_ns: Any = time.monotonic_ns,
         latency_from_stamp: bool = True,
         newer_frame_waiting: Callable[[int], bool] | None = None,
+        cpu_clock_ns: Callable[[], int] = time.thread_time_ns,
     ) -> None:
         self.pipeline = pipeline
         self.publisher = publisher
         self.flight_log = flight_log
         self._scene = None if flight_log is None else SlamScene(flight_log, pipeline.camera)
         self.clock_ns = clock_ns
+        self.cpu_clock_ns = cpu_clock_ns  # this thread's CPU time: what a frame's compute cost, waits aside
         self.latency_from_stamp = latency_from_stamp
         self.stats = Stats()
         self.drone = publisher.drone if publisher else "replay"
@@ -184,14 +216,15 @@ class SlamService:
         no frame, and when a newer frame is already waiting (``newer_frame_waiting``), that one is
         localised first and this map update done after it. Returns what the frame gave, map and failure
         of both halves included."""
-        t0 = self.clock_ns()
+        t0, c0 = self.clock_ns(), self.cpu_clock_ns()
         located = self.pipeline.localise(frame, settle=not self._deferred)
-        t1 = self.clock_ns()
+        t1, c1 = self.clock_ns(), self.cpu_clock_ns()
         assert located is not None, "on_frame takes pictures"
         latency_ms = ((t1 - frame.stamp_ns) if self.latency_from_stamp else (t1 - t0)) / 1e6
+        compute_ms, compute_cpu_ms = (t1 - t0) / 1e6, (c1 - c0) / 1e6
         est = located.estimate
         # each message is encoded once, then published and logged as the same bytes
-        pose = None if est is None else wire.encode_pose(self.drone, est, latency_ms, (t1 - t0) / 1e6)
+        pose = None if est is None else wire.encode_pose(self.drone, est, latency_ms, compute_ms, compute_cpu_ms)
         if self.publisher and pose is not None:
             self.publisher.pose(pose)
         # A newer frame already waiting goes first and this frame's map update after it (once: the next
@@ -220,7 +253,7 @@ class SlamService:
                 self.publisher.map(new_map)
         if self.flight_log is not None:
             self._log(result, detections, pose, new_map)
-        self.stats.add(frame.stamp_ns, latency_ms, est is not None)
+        self.stats.add(frame.stamp_ns, latency_ms, est is not None, compute_ms, compute_cpu_ms)
         status = self._status()
         # once a second, and at once when the status changes (the controller acts on "lost")
         if t2 - self._last_health_ns >= HEALTH_PERIOD_NS or status != self._last_status:

@@ -182,7 +182,8 @@ def _print_summary(service: SlamService) -> None:
     # the whole run's latency (frame receipt to pose publication), not health's last 10 s
     print(
         f"tellonav slam: {st.frames} frames, {st.localised} localised, {st.skipped} skipped for a newer one; "
-        f"frame -> pose median {st.run_percentile(50):.1f} ms p99 {st.run_percentile(99):.1f} ms; map: "
+        f"frame -> pose median {st.run_percentile(50):.1f} ms p99 {st.run_percentile(99):.1f} ms (detection and "
+        f"localisation p99 {st.compute.percentile(99):.1f} ms, of it CPU {st.compute_cpu.percentile(99):.1f} ms); map: "
         f"{len(m.markers) if m else 0} markers",
         file=sys.stderr,
     )

@@ -82,10 +82,22 @@ def _load(data: bytes, schema: str) -> dict[str, Any]:
     return jsonwire.load(data, schema, VERSION)
 
 
-def encode_pose(drone: str, est: PoseEstimate, latency_ms: float, compute_ms: float | None = None) -> bytes:
-    """``compute_ms`` (optional): the service's own detection + estimation time for the frame."""
+def encode_pose(
+    drone: str,
+    est: PoseEstimate,
+    latency_ms: float,
+    compute_ms: float | None = None,
+    compute_cpu_ms: float | None = None,
+) -> bytes:
+    """``compute_ms`` (optional): the service's own detection + localisation of the frame, wall clock;
+    ``compute_cpu_ms`` (optional): the same in the service thread's CPU time (well under ``compute_ms``:
+    the frame waited for a core)."""
     rms = est.reprojection_rms_px
-    extra = {} if compute_ms is None else {"compute_ms": float(compute_ms)}
+    extra: dict[str, float] = {}
+    if compute_ms is not None:
+        extra["compute_ms"] = float(compute_ms)
+    if compute_cpu_ms is not None:
+        extra["compute_cpu_ms"] = float(compute_cpu_ms)
     return _dump(
         "tellonav.pose",
         drone,

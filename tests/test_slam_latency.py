@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gc
 import itertools
+import json
 import threading
 from dataclasses import dataclass
 
@@ -79,7 +80,11 @@ def test_a_burst_of_frames_is_skipped_to_the_newest_and_counted_in_health() -> N
     pipe = SlamPipeline(CAM, DetectorConfig(dictionary=course.dictionary), EstimatorConfig())
     publisher = RecordingPublisher()
     ticks = itertools.count(0, 50_000_000)  # each reading of the clock 50 ms on: every step takes 50 ms
-    service = SlamService(pipe, publisher, clock_ns=lambda: next(ticks), latency_from_stamp=False)  # type: ignore[arg-type]
+    cpu_ticks = itertools.count(0, 20_000_000)  # ... of which 20 ms on the service's thread
+    service = SlamService(
+        pipe, publisher, clock_ns=lambda: next(ticks), latency_from_stamp=False,  # type: ignore[arg-type]
+        cpu_clock_ns=lambda: next(cpu_ticks),
+    )
     slot = NewestFrameSlot()
     source = live_source(FakeTello(slot), threading.Event(), on_skipped=service.stats.skip)
     image = np.zeros((2, 2, 3), np.uint8)  # the service estimates the frame's detections, looked up by stamp
@@ -100,6 +105,11 @@ def test_a_burst_of_frames_is_skipped_to_the_newest_and_counted_in_health() -> N
     assert h.latency_ms_median == h.latency_ms_p99 == 50.0
     published = [wire.decode_health(d) for kind, d in publisher.sent if kind == "health"]
     assert published and published[-1].frames_skipped == 19
+    # each pose says what its frame cost on the wall clock and in the thread's CPU time
+    poses = [json.loads(d) for kind, d in publisher.sent if kind == "pose"]
+    assert poses and all(p["compute_ms"] == 50.0 and p["compute_cpu_ms"] == 20.0 for p in poses)
+    assert abs(service.stats.compute.percentile(99) - 50.05) < 1e-9  # the 0.1 ms bin's middle
+    assert abs(service.stats.compute_cpu.percentile(99) - 20.05) < 1e-9
 
 
 def test_the_pose_goes_out_before_the_map_update_and_the_map_after_it() -> None:
