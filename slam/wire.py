@@ -91,7 +91,7 @@ def encode_pose(
 ) -> bytes:
     """``compute_ms`` (optional): the service's own detection + localisation of the frame, wall clock;
     ``compute_cpu_ms`` (optional): the same in the service thread's CPU time (well under ``compute_ms``:
-    the frame waited for a core)."""
+    the frame waited, for a core or for OpenCV's worker threads)."""
     rms = est.reprojection_rms_px
     extra: dict[str, float] = {}
     if compute_ms is not None:
