@@ -248,6 +248,13 @@ def inner_white_cells(dictionary: str, marker_id: int) -> np.ndarray:
 _SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], np.float32)  # TL TR BR BL, x right, y down
 
 
+def _extent_across_px(corners_px: np.ndarray) -> np.ndarray:
+    """Per side of one outline (4, 2), the marker's extent across it in pixels: the mean length of the
+    two sides next to it, along which a profile across that side runs."""
+    side_px = np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)
+    return 0.5 * (side_px[_PREV] + side_px[_NEXT])
+
+
 def border_bias_px(
     gray: np.ndarray,
     corners_px: np.ndarray,
@@ -279,9 +286,7 @@ def border_bias_px(
     for k in range(c.shape[0]):
         if not np.all(np.isfinite(c[k])):
             continue
-        # a side's profiles run along the two sides next to it: their length sets the cells' size there
-        side_px = np.linalg.norm(c[k] - np.roll(c[k], -1, axis=0), axis=1)
-        across_px = 0.5 * (side_px[_PREV] + side_px[_NEXT])
+        across_px = _extent_across_px(c[k])
         square_to_image = cv2.getPerspectiveTransform(_SQUARE, _undistort(c[k], camera).astype(np.float32))
         for side in range(4):
             j = np.nonzero(inner_white[k, side])[0]
@@ -319,9 +324,8 @@ def widen_outline(corners_px: np.ndarray, bias_px: float, camera: CameraModel) -
     for k in range(c.shape[0]):
         if not np.all(np.isfinite(c[k])):
             continue
-        side_px = np.linalg.norm(c[k] - np.roll(c[k], -1, axis=0), axis=1)
-        across_px = 0.5 * (side_px[_PREV] + side_px[_NEXT])
-        e = bias_px / np.maximum(across_px, 1e-9)  # per side (top, right, bottom, left), square units
+        # per side (top, right, bottom, left), in square units
+        e = bias_px / np.maximum(_extent_across_px(c[k]), 1e-9)
         grown = np.array(
             [[-e[3], -e[0]], [1 + e[1], -e[0]], [1 + e[1], 1 + e[2]], [-e[3], 1 + e[2]]], np.float32
         ).reshape(-1, 1, 2)
