@@ -434,6 +434,24 @@ def _cells(rows: list[dict[str, Any]]) -> list[tuple[str, str]]:
     )
 
 
+def _rows_of(rows: list[dict[str, Any]], kind: str, variant: str) -> list[dict[str, Any]]:
+    """The seeds of one cell."""
+    return [r for r in rows if r["kind"] == kind and r["variant"] == variant]
+
+
+def _median_worst_cm(rs: list[dict[str, Any]], key: str) -> tuple[float, float]:
+    """The median and the worst over the seeds ``rs`` of a figure in metres, in cm (NaN without seeds)."""
+    if not rs:
+        return math.nan, math.nan
+    vals = 100 * np.array([float(r[key]) for r in rs])
+    return float(np.nanmedian(vals)), float(np.nanmax(vals))
+
+
+def _median_share(rs: list[dict[str, Any]], key: str) -> float:
+    """The median over the seeds ``rs`` of a share (NaN where none has it)."""
+    return float(np.nanmedian([float(r.get(key, math.nan)) for r in rs])) if rs else math.nan
+
+
 def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, float]]:
     """Markdown lines (median over seeds / worst seed, cm; corner figures in px) and the worst cell."""
     lines = [
@@ -444,11 +462,10 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
     worst = ("", "", "", -1.0)
     cells = _cells(rows)
     for kind, var in cells:
-        rs = [r for r in rows if r["kind"] == kind and r["variant"] == var]
+        rs = _rows_of(rows, kind, var)
         parts = []
         for c in COLS:
-            vals = np.array([float(r[c]) for r in rs])
-            med, mx = 100 * np.nanmedian(vals), 100 * np.nanmax(vals)
+            med, mx = _median_worst_cm(rs, c)
             parts.append(f"{med:.2f} / {mx:.2f}")
             if c in TARGETS_CM:
                 over = med / TARGETS_CM[c]
@@ -457,8 +474,8 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
         cr = np.nanmedian([float(r["corner_rms_px"]) for r in rs])
         ci = np.nanmedian([float(r["corner_inward_px"]) for r in rs])
         se = np.nanmedian([float(r["corner_sigma_est"]) for r in rs])
-        mapped = np.nanmedian([float(r.get("mapped", math.nan)) for r in rs])  # of the markers detected
-        localised = np.nanmedian([float(r.get("localised", math.nan)) for r in rs])  # of the frames with one
+        mapped = _median_share(rs, "mapped")  # of the markers detected
+        localised = _median_share(rs, "localised")  # of the frames with one
         lines.append(
             f"| {kind} | {var} | {len(rs)} | "
             + " | ".join(parts)
@@ -477,33 +494,26 @@ def comparison(before: list[dict[str, Any]], after: list[dict[str, Any]]) -> lis
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
-    def stat(rs: list[dict[str, Any]], key: str) -> tuple[float, float]:
-        vals = np.array([float(r.get(key, math.nan)) for r in rs]) * 100
-        return (float(np.nanmedian(vals)), float(np.nanmax(vals))) if len(vals) else (math.nan, math.nan)
+    def cm(rs: list[dict[str, Any]], key: str) -> str:
+        med, worst = _median_worst_cm(rs, key)
+        return f"{med:.2f} / {worst:.2f}"
 
     cells = _cells(after)
     met = 0
     for kind, var in cells:
-        rb = [r for r in after if r["kind"] == kind and r["variant"] == var]
-        ra = [r for r in before if r["kind"] == kind and r["variant"] == var]
-
-        def share(key: str, ra: list[dict[str, Any]] = ra, rb: list[dict[str, Any]] = rb) -> str:
-            a = np.nanmedian([float(r.get(key, math.nan)) for r in ra]) if ra else math.nan
-            return f"{a:.0%} → {np.nanmedian([float(r.get(key, math.nan)) for r in rb]):.0%}"
-
-        def both(key: str, ra: list[dict[str, Any]] = ra, rb: list[dict[str, Any]] = rb) -> str:
-            (ma, wa), (mb, wb) = stat(ra, key), stat(rb, key)
-            return f"{ma:.2f} / {wa:.2f} → **{mb:.2f}** / {wb:.2f}"
-
-        def one(key: str, rb: list[dict[str, Any]] = rb) -> str:
-            m, w = stat(rb, key)
-            return f"{m:.2f} / {w:.2f}"
-
-        met += all(stat(rb, k)[0] <= t for k, t in TARGETS_CM.items())
+        r_after, r_before = _rows_of(after, kind, var), _rows_of(before, kind, var)
+        shares = [
+            f"{_median_share(r_before, k):.0%} → {_median_share(r_after, k):.0%}" for k in ("localised", "mapped")
+        ]
+        batch = []
+        for k in ("batch_ate", "batch_map"):
+            med, worst = _median_worst_cm(r_after, k)
+            batch.append(f"{cm(r_before, k)} → **{med:.2f}** / {worst:.2f}")
+        met += all(_median_worst_cm(r_after, k)[0] <= t for k, t in TARGETS_CM.items())
         lines.append(
-            f"| {kind} | {var} | {len(ra)} → {len(rb)} | {share('localised')} | {share('mapped')} | "
-            f"{both('batch_ate')} | {both('batch_map')} | {one('online_ate')} | {one('online_map')} | "
-            f"{one('truemap_ate')} | {one('truepose_map')} |"
+            f"| {kind} | {var} | {len(r_before)} → {len(r_after)} | {shares[0]} | {shares[1]} | "
+            f"{batch[0]} | {batch[1]} | {cm(r_after, 'online_ate')} | {cm(r_after, 'online_map')} | "
+            f"{cm(r_after, 'truemap_ate')} | {cm(r_after, 'truepose_map')} |"
         )
     lines.append(f"\ncells whose medians meet all four targets: {met} of {len(cells)}")
     return lines
