@@ -126,6 +126,24 @@ class Fused:
     motion_delta: tuple[Transform, np.ndarray] | None = None
 
 
+def carry_attitude(state0: TelloState, state1: TelloState, stamp_ns: int, sigma_rad: float) -> tuple[np.ndarray, float]:
+    """``world_R_body`` at ``stamp_ns`` from two states (``state0`` the earlier) and its sigma per axis
+    (rad): between them, interpolated at their rate; after ``state1`` (up to 0.5 s), carried on at it,
+    with half the carried angle added to the reading's ``sigma_rad`` (a turn's rate changes, it ends).
+    Otherwise the nearer state's attitude as it is."""
+    world_R_body1 = world_R_body(state1)
+    dt_s = (state1.stamp_ns - state0.stamp_ns) * 1e-9
+    ahead_s = (stamp_ns - state1.stamp_ns) * 1e-9
+    if not 0 < dt_s <= 0.5 or not -dt_s <= ahead_s <= 0.5:
+        near = state1 if abs(ahead_s) <= abs(ahead_s + dt_s) else state0
+        return world_R_body(near), sigma_rad
+    rate = so3_log(world_R_body(state0).T @ world_R_body1) / dt_s  # body rates, rad/s
+    turn = rate * ahead_s
+    if ahead_s <= 0:  # between the two: both readings bound it
+        return world_R_body1 @ so3_exp(turn), sigma_rad
+    return world_R_body1 @ so3_exp(turn), math.hypot(sigma_rad, 0.5 * float(np.linalg.norm(turn)))
+
+
 class MotionFilter:
     """The last located frame, the velocity prediction from it, the fusion and the velocity's self-check."""
 
@@ -151,22 +169,13 @@ class MotionFilter:
 
     def attitude_at(self, stamp_ns: int, state: TelloState) -> tuple[np.ndarray, float]:
         """``world_R_body`` at ``stamp_ns`` and its sigma per axis (rad): the state's attitude carried
-        forward at the rate of the last two states. The state comes at 10 Hz, so a frame's is up to
-        100 ms old, and at the end of a turn (65 deg/s on the robustness matrix's floor loops) that is
-        4 deg, which a dead-reckoned keyframe would give every marker mapped from it."""
-        world_R_body1 = world_R_body(state)
-        sigma = self.config.attitude_sigma_rad
+        forward at the rate of the last two states (``carry_attitude``). The state comes at 10 Hz, so a
+        frame's is up to 100 ms old, and at the end of a turn (65 deg/s on the robustness matrix's floor
+        loops) that is 4 deg, which a dead-reckoned keyframe would give every marker mapped from it."""
         states = self._states
         if len(states) < 2 or states[-1].stamp_ns != state.stamp_ns:
-            return world_R_body1, sigma
-        dt_s = (states[1].stamp_ns - states[0].stamp_ns) * 1e-9
-        ahead_s = (stamp_ns - state.stamp_ns) * 1e-9
-        if not 0 < dt_s <= 0.5 or not 0 < ahead_s <= 0.5:
-            return world_R_body1, sigma
-        rate = so3_log(world_R_body(states[0]).T @ world_R_body1) / dt_s  # body rates, rad/s
-        turn = rate * ahead_s
-        # the rate changes too (a turn ends): half the carried angle as its uncertainty
-        return world_R_body1 @ so3_exp(turn), math.hypot(sigma, 0.5 * float(np.linalg.norm(turn)))
+            return world_R_body(state), self.config.attitude_sigma_rad
+        return carry_attitude(states[0], states[1], stamp_ns, self.config.attitude_sigma_rad)
 
     def track(
         self,
