@@ -23,6 +23,7 @@ import numpy as np
 
 from slam import factors
 from slam.graph import MarkerGraph
+from slam.heading import HeadingFrames
 from slam.localise import Localiser, internal_corners
 from slam.motion import MotionFilter
 from slam.projection import marker_rms_px, up_in_cam
@@ -94,6 +95,9 @@ def batch_optimize(
     for i in sorted(seen | ({graph.anchor_id} & graph.in_graph)):
         graph.add_marker(nodes, values, i, graph.sizes[i], markers[i])
     in_batch: set[int] = set()
+    heading = HeadingFrames(graph.config, graph.camera.body_T_cam, history=None)
+    for rec in frames:  # every state first: a keyframe's attitude is interpolated to its frame's stamp
+        heading.observe(rec.state)
     for n, rec, obs in chosen:
         key = factors.frame_key(n)
         assert rec.internal_T_cam is not None  # chosen frames are located
@@ -108,6 +112,7 @@ def batch_optimize(
         in_batch.add(n)
         if rec.keyframe_index is not None:
             graph.add_state(nodes, key, rec.state)
+            heading.add(nodes, values, key, rec.detections.stamp_ns, rec.state, rec.internal_T_cam)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
     result = gtsam.LevenbergMarquardtOptimizer(nodes, values, params).optimize()

@@ -49,6 +49,11 @@ class EstimatorConfig:
     keyframe_rotation_deg: float = 10.0
     use_attitude: bool = True
     attitude_sigma_rad: float = 0.01  # the Tello reports whole degrees (0.29 deg std) plus IMU error
+    # The state's yaw holds the keyframes' heading (``slam.heading``), its reference drifting by
+    # heading_drift_radps: 2.5 deg/min, the worse of the thesis's two real flights against motion capture
+    use_heading: bool = True
+    heading_drift_radps: float = 7.3e-4
+    heading_window_ns: int = 5_000_000_000  # a new yaw reference node this often
     use_tof: bool = False
     tof_sigma_m: float = 0.03
     use_velocity: bool = True
@@ -114,5 +119,7 @@ class EstimatorConfig:
             raise ConfigError("velocity_sigma_mps and rotation_rate_sigma_radps must be > 0")
         if self.velocity_check_frames < 1:
             raise ConfigError("velocity_check_frames must be >= 1")
+        if not (self.heading_drift_radps > 0 and self.heading_window_ns > 0):
+            raise ConfigError("heading_drift_radps and heading_window_ns must be > 0")
         if self.coast_max_ns < 0:
             raise ConfigError("coast_max_ns must be >= 0")

@@ -160,6 +160,7 @@ class MarkerSlam:
         self._frames.append(FrameRecord(frame, state))
         stamp_ns = frame.stamp_ns
         self._motion.observe(state)
+        self._graph.heading.observe(state)
         # every frame since the last located one goes through the dead reckoning (integrated per frame)
         coasted = self._motion.coast(stamp_ns, state) if self.anchored else None
         dets = [d for d in frame.detections if d.candidates]
@@ -241,7 +242,9 @@ class MarkerSlam:
         rec = replace(self._frames[index], internal_T_cam=internal_T_cam)
         if new.added:
             sigma_px = self._corner_noise.sigma_px
-            internal_T_cam = graph.add_keyframe(internal_T_cam, [], new.added, state, sigma_px, coasted.covariance)
+            internal_T_cam = graph.add_keyframe(
+                internal_T_cam, [], new.added, state, sigma_px, stamp_ns, coasted.covariance
+            )
             keyframe_index = len(graph.keyframes) - 1
             for i in graph.keyframe_outliers(keyframe_index, [], new.added):
                 self._reinitialise(stamp_ns, i)
@@ -286,7 +289,7 @@ class MarkerSlam:
             # The keyframe's marginal covariance also holds the map's uncertainty, which the prediction
             # (located in the same map) shares: fusing with it would let a stale prediction drag the
             # keyframe. Every frame is fused with its covariance given the map, as non-keyframes are.
-            internal_T_cam = graph.add_keyframe(internal_T_cam, own.used, new.added, state, sigma_px)
+            internal_T_cam = graph.add_keyframe(internal_T_cam, own.used, new.added, state, sigma_px, stamp_ns)
             keyframe_index = len(graph.keyframes) - 1
             for i in graph.keyframe_outliers(keyframe_index, own.used, new.added):
                 self._reinitialise(stamp_ns, i)
@@ -377,7 +380,9 @@ class MarkerSlam:
             else:
                 ids = set(rec.used_ids) & graph.in_graph
                 used = [d for d in rec.detections.detections if d.marker_id in ids]
-                graph.add_keyframe(rec.internal_T_cam, used, [(v.detection, chosen)], rec.state, sigma_px)
+                graph.add_keyframe(
+                    rec.internal_T_cam, used, [(v.detection, chosen)], rec.state, sigma_px, rec.detections.stamp_ns
+                )
                 keyframe_index = len(graph.keyframes) - 1
             used_gens = rec.used_gens | {i: graph.generation(i)}
             self._frames[v.frame_index] = replace(rec, keyframe_index=keyframe_index, used_gens=used_gens)

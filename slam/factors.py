@@ -3,7 +3,8 @@
 Keys: ``marker_key(id, generation)`` holds ``marker_T_world`` of a marker (the INVERSE of its world pose,
 so that ``ProjectionFactorPPPCal3DS2`` composes ``marker_T_world * world_T_cam = marker_T_cam`` in C++),
 ``corner_key(id, j)`` the corner j of that marker in its own frame (held by a tight prior: it is a
-constant), ``keyframe_key(k)`` / ``frame_key(i)`` ``world_T_cam`` of keyframe k / frame i. A marker
+constant), ``keyframe_key(k)`` / ``frame_key(i)`` ``world_T_cam`` of keyframe k / frame i,
+``heading_key(j)`` the state's yaw reference in heading window j (``slam.heading``). A marker
 re-initialised after a suspected IPPE flip gets a new ``generation`` (fresh keys; the old ones stay in
 iSAM2, held by a weak prior, since iSAM2 cannot drop a variable). ``world`` here is whatever frame the
 graph is built in (the estimator's internal frame). Cam optical, metres, radians.
@@ -40,6 +41,11 @@ def keyframe_key(k: int) -> int:
 
 def frame_key(i: int) -> int:
     return gtsam.symbol("f", i)
+
+
+def heading_key(j: int) -> int:
+    """``internal_T_imu`` of heading window j (``slam.heading``)."""
+    return gtsam.symbol("h", j)
 
 
 def to_pose3(pose: Transform) -> gtsam.Pose3:

@@ -30,6 +30,7 @@ import numpy as np
 
 from slam import factors
 from slam.config import EstimatorConfig
+from slam.heading import HeadingFrames
 from slam.projection import marker_rms_px, up_in_cam
 from slam.types import MarkerDetection
 from tellonav.camera import CameraModel
@@ -74,6 +75,7 @@ class MarkerGraph:
         self._bad_streak: dict[int, int] = {}
         self._noise_sigma_px = math.nan
         self._noise: gtsam.noiseModel.Base | None = None
+        self.heading = HeadingFrames(config, camera.body_T_cam)  # the keyframes' yaw reference nodes
         if config.prior_map is not None:
             for m in config.prior_map.markers:
                 self.markers[m.marker_id] = m.world_T_marker
@@ -205,10 +207,12 @@ class MarkerGraph:
         new: Sequence[tuple[MarkerDetection, Transform]],
         state: TelloState | None,
         sigma_px: float,
+        stamp_ns: int,
         pose_covariance: np.ndarray | None = None,
     ) -> Transform:
         """A keyframe at ``internal_T_cam`` observing ``used`` and the ``new`` markers (detection and
-        ``internal_T_marker``); returns the keyframe's ``internal_T_cam`` after the update.
+        ``internal_T_marker``), its frame at ``stamp_ns``; returns the keyframe's ``internal_T_cam`` after
+        the update.
         ``pose_covariance`` (6x6, right perturbation) puts a prior on the keyframe at ``internal_T_cam``:
         for a keyframe dead-reckoned across a gap, which sees only markers new to the map and would
         otherwise float with them."""
@@ -226,6 +230,7 @@ class MarkerGraph:
         observed = list(used) + [d for d, _ in new if d.marker_id not in used_ids]
         spans = self.add_observations(graph, key, observed, sigma_px)
         self.add_state(graph, key, state)
+        self.heading.add(graph, values, key, stamp_ns, state, internal_T_cam)
         self._update(graph, values, spans)
         internal_T_cam = factors.from_pose3(self._isam.calculateEstimatePose3(key))
         ids = frozenset(d.marker_id for d in observed)
