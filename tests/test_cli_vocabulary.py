@@ -94,6 +94,10 @@ def test_map_build_and_slam_share_the_marker_and_estimator_options() -> None:
     # the estimator gets the seconds of dead reckoning as its nanoseconds
     assert estimator_settings(parse("map build", "--bridge-gaps", "0"))["coast_max_ns"] == 0
     assert estimator_settings(parse("slam", "--bridge-gaps", "2.5"))["coast_max_ns"] == 2_500_000_000
+    # the state's yaw holds the heading unless told not to, in both
+    for command in ("map build", "slam"):
+        assert estimator_settings(parse(command))["use_heading"] is True
+        assert estimator_settings(parse(command, "--no-heading"))["use_heading"] is False
 
 
 @pytest.mark.parametrize("words", [[], ["--drone", "127.0.0.1", "--replay", "x.mcap"]])
