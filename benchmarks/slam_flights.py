@@ -7,6 +7,7 @@ back frame by frame: decoded image, the newest state, and the simulator's truth 
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -41,8 +42,12 @@ class Flight:
 def record(course: str, path: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> Path:
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        cmd = ["sim", "record", "--course", course, "--path", path, "--seed", str(seed), "--out", str(out), "--quiet"]
+        # recorded under a name of its own, then renamed: a second benchmark started meanwhile records its
+        # own copy instead of reading this one half written
+        tmp = out.with_name(f"{out.stem}.{os.getpid()}.tmp.mcap")
+        cmd = ["sim", "record", "--course", course, "--path", path, "--seed", str(seed), "--out", str(tmp), "--quiet"]
         subprocess.run([sys.executable, "-m", "tellonav.cli", *cmd, *extra], check=True, cwd=REPO)
+        tmp.replace(out)
     return out
 
 
