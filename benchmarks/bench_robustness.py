@@ -14,7 +14,10 @@ and two diagnostics that tell per-frame localisation noise from map-shape error:
 * ``truemap``: every frame localised against the TRUE map (``prior_map``, no mapping): the ATE the
   corners allow with a perfect map;
 * ``truepose``: every marker's pose fitted to its corners from the TRUE camera poses: the map error the
-  corners allow with a perfect trajectory.
+  corners allow with a perfect trajectory;
+* the dead-reckoning limit (``dead_reckoning_limit``): across each gap with no marker in view, the
+  state's velocity integrated in the TRUE attitude: the horizontal error it leaves the markers first
+  seen after the gaps, which no estimator can take out without a loop.
 Corner errors against the true projection (mean inward bias, RMS) and the estimator's own corner sigma
 are printed beside them. ATE: RMSE of ``world_T_cam`` positions, in the origin marker's world, no
 alignment; map: mean marker position error. Median over seeds, and the worst seed. Beside them the
@@ -265,6 +268,50 @@ def map_from_true_poses(
     return out
 
 
+def dead_reckoning_limit(
+    flight: Flight, frames: list[FrameDetections], tstates: list[TelloState], gap_ns: int
+) -> tuple[float, int, float]:
+    """What the Tello's velocity alone allows the markers first seen after a gap: the frames are cut into
+    segments by gaps (no marker in view for longer than ``gap_ns``, the estimator's ``recent_ns``); each gap
+    is dead-reckoned as ``coast`` does, integrating the state's velocity at the frame rate, but in the
+    TRUE attitude. Horizontal errors (room frame, m) add up from segment to segment; a segment that sees
+    a marker seen before starts again from zero (the map places it). Returns the mean over the markers
+    of the error their first segment starts with, the number of gaps, and the median gap's error. Without
+    a loop, no estimator places those markers better from these readings (the floor-tilt-free part: the
+    ToF height and ``--floor`` hold the vertical)."""
+    stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
+    if not len(frames):
+        return math.nan, 0, math.nan
+    poses = flight.body_poses(stamps * 1e-9)
+    st_ns = np.array([s.stamp_ns for s in tstates], dtype=np.int64)
+    seen = [{d.marker_id for d in f.detections} for f in frames]
+    known: set[int] = set()
+    first_err: dict[int, float] = {}
+    cum = np.zeros(2)
+    gap_errs: list[float] = []
+    last = None  # index of the last frame with a marker in view
+    for i, ids in enumerate(seen):
+        if not ids:
+            continue
+        if last is not None and stamps[i] - stamps[last] > gap_ns:
+            travel = np.zeros(3)
+            for k in range(last + 1, i + 1):  # the state each frame comes with, in that frame's attitude
+                j = int(np.searchsorted(st_ns, stamps[k], side="right")) - 1
+                if j >= 0:
+                    v = np.asarray(tstates[j].velocity_mps, dtype=np.float64)
+                    travel += poses[k][:3, :3] @ v * ((stamps[k] - stamps[k - 1]) * 1e-9)
+            err = travel[:2] - (poses[i][:2, 3] - poses[last][:2, 3])
+            gap_errs.append(float(np.linalg.norm(err)))
+            # a segment that sees a mapped marker again is placed by it; otherwise it inherits the error
+            cum = np.zeros(2) if ids & known else cum + err
+        for m in ids - known:
+            first_err[m] = float(np.linalg.norm(cum))
+        known |= ids
+        last = i
+    mean = float(np.mean(list(first_err.values()))) if first_err else math.nan
+    return mean, len(gap_errs), float(np.median(gap_errs)) if gap_errs else math.nan
+
+
 def run_cell(
     flight: Flight, variant: Variant, r: Rendered, tstates: list[TelloState], settings: dict[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -341,6 +388,7 @@ def run_cell(
     err = np.array(r.corner_err).reshape(-1, 2) if r.corner_err else np.zeros((0, 2))
     res["corner_rms_px"] = float(np.sqrt(np.mean(np.sum(err * err, axis=1)))) if len(err) else math.nan
     res["corner_inward_px"] = float(np.mean(r.inward)) if r.inward else math.nan
+    res["dr_map"], res["gaps"], res["dr_gap"] = dead_reckoning_limit(flight, r.frames, tstates, est_cfg.recent_ns)
     res["t_slam_s"] = time.perf_counter() - t0
     return res
 
@@ -415,7 +463,8 @@ def run_flight(
                 f"{k} {100 * row[k]:.2f}"
                 for k in ("online_ate", "online_map", "batch_ate", "batch_map", "truemap_ate", "truepose_map")
             )
-            + f" cm; corners rms {row['corner_rms_px']:.3f} inward {row['corner_inward_px']:+.3f} px, sigma est "
+            + f" cm; {row['gaps']} gaps, dead-reckoning limit {100 * row['dr_map']:.2f} cm"
+            + f"; corners rms {row['corner_rms_px']:.3f} inward {row['corner_inward_px']:+.3f} px, sigma est "
             f"{row['corner_sigma_est']:.2f}; render {t_render:.0f} s slam {row['t_slam_s']:.0f} s",
             flush=True,
         )
@@ -484,14 +533,23 @@ def table(rows: list[dict[str, Any]]) -> tuple[list[str], tuple[str, str, str, f
     return lines, worst
 
 
+def _limit(rs: list[dict[str, Any]]) -> str:
+    """A cell's median number of gaps and median dead-reckoning map limit (cm), "–" where its rows have
+    none (a --json file written before the figure existed)."""
+    if not rs or any("dr_map" not in r for r in rs):
+        return "–"
+    gaps = float(np.median([r["gaps"] for r in rs]))
+    return f"{gaps:g}, {_median_worst_cm(rs, 'dr_map')[0]:.2f}"
+
+
 def comparison(before: list[dict[str, Any]], after: list[dict[str, Any]]) -> list[str]:
     """Markdown lines: each cell of ``after`` beside the same cell of ``before`` (median / worst seed,
     cm; the shares of frames localised and of markers mapped as medians), and how many cells meet all
     four targets."""
     lines = [
         "| kind | variant | seeds | localised | mapped | batch ATE | batch map | online ATE | online map "
-        "| true-map ATE | true-pose map |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| true-map ATE | true-pose map | gaps, dead-reckoning limit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cm(rs: list[dict[str, Any]], key: str) -> str:
@@ -513,7 +571,7 @@ def comparison(before: list[dict[str, Any]], after: list[dict[str, Any]]) -> lis
         lines.append(
             f"| {kind} | {var} | {len(r_before)} → {len(r_after)} | {shares[0]} | {shares[1]} | "
             f"{batch[0]} | {batch[1]} | {cm(r_after, 'online_ate')} | {cm(r_after, 'online_map')} | "
-            f"{cm(r_after, 'truemap_ate')} | {cm(r_after, 'truepose_map')} |"
+            f"{cm(r_after, 'truemap_ate')} | {cm(r_after, 'truepose_map')} | {_limit(r_after)} |"
         )
     lines.append(f"\ncells whose medians meet all four targets: {met} of {len(cells)}")
     return lines
