@@ -144,6 +144,20 @@ def carry_attitude(state0: TelloState, state1: TelloState, stamp_ns: int, sigma_
     return world_R_body1 @ so3_exp(turn), math.hypot(sigma_rad, 0.5 * float(np.linalg.norm(turn)))
 
 
+def levelled(internal_T_cam: Transform, up_cam: np.ndarray) -> Transform:
+    """``internal_T_cam`` turned (about its own centre, by the smallest rotation) so that the graph's up
+    (internal z) seen from the camera is ``up_cam``: the state's gravity, which is good to about half a
+    degree, in place of the tilt the corners gave; the heading is kept."""
+    u_est = internal_T_cam.R.T @ np.array([0.0, 0.0, 1.0])
+    u = np.asarray(up_cam, dtype=np.float64) / np.linalg.norm(up_cam)
+    axis = np.cross(u, u_est)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(u, u_est))
+    if s < 1e-12:
+        return internal_T_cam
+    turn = so3_exp(axis / s * math.atan2(s, c))  # cam_R_cam': takes u to u_est
+    return Transform(internal_T_cam.R @ turn, internal_T_cam.t)
+
+
 class MotionFilter:
     """The last located frame, the velocity prediction from it, the fusion and the velocity's self-check."""
 
@@ -192,7 +206,12 @@ class MotionFilter:
             self._coast = None
             return
         world_R_body0, sigma0 = self.attitude_at(stamp_ns, state)
-        self._coast = _Coast(self.last, world_R_body0, sigma0, np.zeros(3), stamp_ns)
+        # the dead reckoning starts from the state's tilt: the corners of a frame whose last marker is
+        # leaving the view put its tilt 2-4 deg off, which over a metre and a half flown blind is 5-10 cm
+        # of height (the robustness matrix's floor loops, markers after a gap 9-12 cm too high)
+        up_cam = self.body_T_cam.R.T @ (world_R_body0.T @ np.array([0.0, 0.0, 1.0]))
+        start = Track(stamp_ns, levelled(internal_T_cam, up_cam), covariance, frame_index)
+        self._coast = _Coast(start, world_R_body0, sigma0, np.zeros(3), stamp_ns)
 
     def coast(self, stamp_ns: int, state: TelloState | None) -> Prediction | None:
         """Dead reckoning from the last located frame to ``stamp_ns`` (see the module): every frame after

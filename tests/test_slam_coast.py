@@ -12,7 +12,7 @@ import numpy as np
 from test_slam_estimator import CAM, floor_path, frames_for, state_for, u9, velocities
 
 from slam.estimator import EstimatorConfig, MarkerSlam
-from slam.motion import MotionFilter
+from slam.motion import MotionFilter, levelled, world_R_body
 from tellonav.geometry import Transform, rot_z
 from tellonav.messages import TelloState
 
@@ -63,9 +63,11 @@ def test_the_coast_follows_a_turn_from_the_attitude_and_its_sigma_grows_with_the
     assert all(e < 3 * s + 0.01 for e, s in zip(errors, sigmas, strict=True))
     assert all(b > a for a, b in itertools.pairwise(sigmas))
     assert 0.12 < sigmas[-1] < 0.2
-    # the delta the batch links the frames by is the same motion
+    # the delta the batch links the frames by is the same motion, from the last located frame as the
+    # state's gravity levels it (the batch holds that frame's tilt by its own corners and links)
     assert p.delta is not None
-    assert (cams[0] * p.delta[0]).distance_to(p.internal_T_cam) < 1e-9
+    up_cam = CAM.body_T_cam.R.T @ (world_R_body(states[0]).T @ np.array([0.0, 0.0, 1.0]))
+    assert (levelled(cams[0], up_cam) * p.delta[0]).distance_to(p.internal_T_cam) < 1e-9
 
 
 def test_the_coast_ends_without_a_state_or_past_its_limit():
@@ -139,3 +141,31 @@ def test_markers_first_seen_after_a_gap_enter_the_map():
     assert any(f.detections.stamp_ns - bridged._frames[f.motion_from].detections.stamp_ns > 1e9 for f in bridges)
     bmap, poses = bridged.batch_optimize(frame_covariances=False)
     assert after <= set(bmap.ids) and len(poses) >= len(errs) - 5
+
+
+def test_the_coast_starts_from_the_states_tilt_not_the_corners():
+    """The last frame before a gap sees one marker leaving the view, and its corners may tilt it by
+    degrees; carried across a metre and a half flown blind that is centimetres of height. The coast
+    starts from the state's gravity instead, and keeps the frame's heading."""
+    dt_ns = 33_000_000
+    body = _turning_flight(46, dt_ns * 1e-9, 0.5, 0.0)  # 1.5 s straight ahead, 0.75 m
+    cams = [b * CAM.body_T_cam for b in body]
+    states = [_state(b, k * dt_ns, (0.5, 0.0, 0.0)) for k, b in enumerate(body)]
+    tipped = Transform(cams[0].R @ Transform.from_rpy(math.radians(3.0), 0.0, 0.0).R, cams[0].t)  # 3 deg off
+    motion = MotionFilter(EstimatorConfig(), CAM.body_T_cam)
+    motion.track(0, tipped, np.diag([1e-6] * 6), 0, states[0])
+    end = motion.coast((len(body) - 1) * dt_ns, states[-1])
+    assert end is not None
+    up = np.array([0.0, 0.0, 1.0])
+    tilt_deg = math.degrees(math.acos(np.clip((end.internal_T_cam.R.T @ up) @ (cams[-1].R.T @ up), -1.0, 1.0)))
+    assert tilt_deg < 0.1
+    # 3 deg over 0.75 m would be 4 cm; from the state's tilt the end is where the body flew
+    assert np.linalg.norm(end.internal_T_cam.t - cams[-1].t) < 0.01
+    # the heading is the frame's: a 2 deg heading error stays 2 deg
+    turned = Transform(rot_z(math.radians(2.0)) @ cams[0].R, cams[0].t)
+    motion.track(0, turned, np.diag([1e-6] * 6), 0, states[0])
+    end = motion.coast((len(body) - 1) * dt_ns, states[-1])
+    assert end is not None
+    fwd_est, fwd_true = end.internal_T_cam.R[:, 2], cams[-1].R[:, 2]
+    yaw_err = math.degrees(math.atan2(fwd_est[1], fwd_est[0]) - math.atan2(fwd_true[1], fwd_true[0]))
+    assert abs(yaw_err - 2.0) < 0.1
