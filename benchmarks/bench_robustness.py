@@ -16,8 +16,8 @@ and two diagnostics that tell per-frame localisation noise from map-shape error:
 * ``truepose``: every marker's pose fitted to its corners from the TRUE camera poses: the map error the
   corners allow with a perfect trajectory;
 * the dead-reckoning limit (``dead_reckoning_limit``): across each gap with no marker in view, the
-  state's velocity integrated in the TRUE attitude: the horizontal error it leaves the markers first
-  seen after the gaps, which no estimator can take out without a loop.
+  state's velocity integrated in the TRUE attitude: the error it leaves the markers first seen after
+  the gaps, which no estimator can take out without a loop (or, in height, ``--floor``).
 Corner errors against the true projection (mean inward bias, RMS) and the estimator's own corner sigma
 are printed beside them. ATE: RMSE of ``world_T_cam`` positions, in the origin marker's world, no
 alignment; map: mean marker position error. Median over seeds, and the worst seed. Beside them the
@@ -274,11 +274,11 @@ def dead_reckoning_limit(
     """What the Tello's velocity alone allows the markers first seen after a gap: the frames are cut into
     segments by gaps (no marker in view for longer than ``gap_ns``, the estimator's ``recent_ns``); each gap
     is dead-reckoned as ``coast`` does, integrating the state's velocity at the frame rate, but in the
-    TRUE attitude. Horizontal errors (room frame, m) add up from segment to segment; a segment that sees
-    a marker seen before starts again from zero (the map places it). Returns the mean over the markers
-    of the error their first segment starts with, the number of gaps, and the median gap's error. Without
-    a loop, no estimator places those markers better from these readings (the floor-tilt-free part: the
-    ToF height and ``--floor`` hold the vertical)."""
+    TRUE attitude. The errors (room frame, m) add up from segment to segment; a segment that sees a
+    marker seen before starts again from zero (the map places it). Returns the mean over the markers of
+    the error their first segment starts with, the number of gaps, and the median gap's error. Without a
+    loop, no estimator places those markers better from these readings: the matrix's states carry no
+    ToF height, and only ``--floor`` holds the vertical."""
     stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
     if not len(frames):
         return math.nan, 0, math.nan
@@ -287,7 +287,7 @@ def dead_reckoning_limit(
     seen = [{d.marker_id for d in f.detections} for f in frames]
     known: set[int] = set()
     first_err: dict[int, float] = {}
-    cum = np.zeros(2)
+    cum = np.zeros(3)
     gap_errs: list[float] = []
     last = None  # index of the last frame with a marker in view
     for i, ids in enumerate(seen):
@@ -300,10 +300,10 @@ def dead_reckoning_limit(
                 if j >= 0:
                     v = np.asarray(tstates[j].velocity_mps, dtype=np.float64)
                     travel += poses[k][:3, :3] @ v * ((stamps[k] - stamps[k - 1]) * 1e-9)
-            err = travel[:2] - (poses[i][:2, 3] - poses[last][:2, 3])
+            err = travel - (poses[i][:3, 3] - poses[last][:3, 3])
             gap_errs.append(float(np.linalg.norm(err)))
             # a segment that sees a mapped marker again is placed by it; otherwise it inherits the error
-            cum = np.zeros(2) if ids & known else cum + err
+            cum = np.zeros(3) if ids & known else cum + err
         for m in ids - known:
             first_err[m] = float(np.linalg.norm(cum))
         known |= ids
