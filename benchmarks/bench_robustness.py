@@ -108,7 +108,7 @@ def tello_state(s) -> TelloState:
         s.yaw_rad,
         s.velocity_body_mps,
         (0.0, 0.0, 9.81),
-        0.5,
+        s.tof_m,
         0.5,
         0.0,
         1.0,
@@ -593,6 +593,7 @@ def main() -> int:
         "--cache", type=Path, default=None, help="keep each flight's detections here and reuse them (same detector)"
     )
     ap.add_argument("--floor", action="store_true", help="the estimator's --floor (rows named <variant>/floor)")
+    ap.add_argument("--tof", action="store_true", help="the estimator's --tof: the ToF height (rows <variant>/tof)")
     ap.add_argument(
         "--bridge-gaps",
         type=float,
@@ -619,6 +620,9 @@ def main() -> int:
     if args.floor:
         settings["floor"] = True
         suffix += "/floor"
+    if args.tof:
+        settings["use_tof"] = True
+        suffix += "/tof"
     if args.bridge_gaps is not None:
         settings["coast_max_ns"] = round(args.bridge_gaps * 1e9)
         suffix += f"/bridge{args.bridge_gaps:g}"

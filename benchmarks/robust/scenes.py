@@ -262,11 +262,14 @@ class TelloLikeState:
     pitch_rad: float
     yaw_rad: float
     velocity_body_mps: tuple[float, float, float]
+    tof_m: float  # the ToF range to the floor (z = 0) along the body's down axis, whole cm
 
 
 def states(flight: Flight, rng: np.random.Generator) -> list[TelloLikeState]:
     """The state at 10 Hz: attitude (+ 0.2 deg noise) in whole degrees, body velocity (+ 2 cm/s noise) in
-    whole dm/s, by a centred difference of the path."""
+    whole dm/s, by a centred difference of the path; the ToF range (+ 1 cm noise, from a generator of its
+    own so that the other readings keep their draws) in whole cm."""
+    tof_rng = np.random.default_rng([flight.seed, 11])
     out = []
     n = int(flight.duration_s * 1e9 // STATE_PERIOD_NS) + 1
     for k in range(n):
@@ -281,5 +284,8 @@ def states(flight: Flight, rng: np.random.Generator) -> list[TelloLikeState]:
         deg = [round(math.degrees(a) + rng.normal(0, 0.2)) for a in (roll, pitch, yaw)]
         vel = tuple(round(10.0 * v) / 10.0 for v in v_body)
         r, p, y = (math.radians(d) for d in deg)
-        out.append(TelloLikeState(k * STATE_PERIOD_NS, r, p, y, (vel[0], vel[1], vel[2])))
+        down_z = -R[2, 2]  # the body's down axis, world z component
+        tof = T[2, 3] / max(-down_z, 1e-3) if down_z < 0 else 0.0
+        tof_m = round(100.0 * tof + tof_rng.normal(0, 1.0)) / 100.0
+        out.append(TelloLikeState(k * STATE_PERIOD_NS, r, p, y, (vel[0], vel[1], vel[2]), tof_m))
     return out
