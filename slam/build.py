@@ -36,7 +36,8 @@ from tellonav.markers import check_dictionary, marker_corners
 METHODS = ("isam2", "batch", "chain")
 MOUNTS = ("floor", "wall")
 _ESTIMATOR_SETTINGS = (
-    "origin_id", "origin_mount", "dictionary", "floor", "floor_z_m", "use_velocity", "use_heading", "coast_max_ns"
+    "origin_id", "origin_mount", "dictionary", "floor", "floor_z_m", "use_velocity", "use_heading", "use_tof",
+    "coast_max_ns",
 )
 
 
@@ -55,6 +56,7 @@ class BuildConfig:
     floor_z_m: float = 0.0
     use_velocity: bool = True  # the state's velocity as a motion model (when the input has state)
     use_heading: bool = True  # the state's yaw as the keyframes' heading reference
+    use_tof: bool = False  # the state's ToF range as the camera's height above the floor
     coast_max_ns: int = EstimatorConfig.coast_max_ns  # dead reckoning across gaps without markers; 0: off
     border_margin: float = DetectorConfig.border_fraction  # the border rule's, of width/height; 0: off
 

@@ -59,8 +59,8 @@ def detector_config_from_args(args: argparse.Namespace) -> DetectorConfig:
 
 def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...], method: str, source: str) -> None:
     """``--origin``, ``--origin-mount``, ``--method`` (one of ``methods``, default ``method``), ``--floor``,
-    ``--no-velocity``, ``--no-heading`` and ``--bridge-gaps`` (of ``source``'s state: "the logged", "the
-    Tello's")."""
+    ``--no-velocity``, ``--no-heading``, ``--tof`` and ``--bridge-gaps`` (of ``source``'s state: "the
+    logged", "the Tello's")."""
     p.add_argument("--origin", type=int_range(0), default=1, metavar="ID",
                    help="marker whose frame is the world (default 1)")
     p.add_argument("--origin-mount", choices=MOUNTS, default="floor", help="origin marker on the floor or a wall")
@@ -70,6 +70,9 @@ def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...]
     p.add_argument("--no-velocity", action="store_true", help=f"do not use {source} state's velocity as a motion model")
     p.add_argument("--no-heading", action="store_true",
                    help=f"do not hold the keyframes' heading to {source} state's yaw")
+    p.add_argument("--tof", action="store_true",
+                   help=f"hold the camera's height to {source} state's ToF range (a floor origin: the floor is its "
+                   "plane; over a floor without tables or steps)")
     p.add_argument("--bridge-gaps", type=in_range(BRIDGE_GAPS_S), default=BRIDGE_DEFAULT_S, metavar="S",
                    help=f"carry the pose across up to S seconds with no marker in view on {source} state's attitude "
                    "and velocity, so markers first seen after it are mapped (loosely, with their uncertainty); "
@@ -78,9 +81,13 @@ def add_estimator_arguments(p: argparse.ArgumentParser, methods: tuple[str, ...]
 
 def estimator_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The estimator's settings :func:`add_estimator_arguments`' options (and ``--dictionary``) give, by the
-    names :class:`~slam.config.EstimatorConfig` and :class:`~slam.build.BuildConfig` both take them."""
+    names :class:`~slam.config.EstimatorConfig` and :class:`~slam.build.BuildConfig` both take them.
+    ConfigError for ``--tof`` with a wall origin: the floor's height in its world is not known."""
+    if args.tof and args.origin_mount != "floor":
+        raise ConfigError("--tof: the floor's height is known only with a floor origin (--origin-mount floor)")
     return {"origin_id": args.origin, "origin_mount": args.origin_mount, "dictionary": args.dictionary,
             "floor": args.floor, "use_velocity": not args.no_velocity, "use_heading": not args.no_heading,
+            "use_tof": args.tof,
             "coast_max_ns": round(args.bridge_gaps * 1e9)}  # fmt: skip
 
 

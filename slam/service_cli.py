@@ -50,7 +50,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_marker_arguments(p)
     add_estimator_arguments(p, METHODS, "isam2", "the Tello's")
     p.add_argument("--no-attitude", action="store_true", help="do not use the Tello's roll/pitch")
-    p.add_argument("--tof", action="store_true", help="use the ToF height above the floor")
     p.add_argument("--map", metavar="MAP.yaml", help="localise against this saved map")
     p.add_argument("--keep-mapping", action="store_true", help="with --map: add markers the map lacks")
     p.add_argument("--name", default="tello1", help="drone name in the zenoh keys (default tello1)")
@@ -81,7 +80,6 @@ def _pipeline(args: argparse.Namespace) -> SlamPipeline:
     estimator = EstimatorConfig(
         **estimator_settings(args),
         use_attitude=not args.no_attitude,
-        use_tof=args.tof,
         prior_map=prior,
         keep_mapping=bool(args.keep_mapping or prior is None),
     )

@@ -13,6 +13,7 @@ from slam.cliargs import estimator_settings
 from tellonav.bus import DEFAULT_ENDPOINT
 from tellonav.cli import build_parser
 from tellonav.cliargs import DEFAULT_CAMERA, DEFAULT_SEED, bus_config_from_args, default_log_path, log_path_from_args
+from tellonav.errors import ConfigError
 
 # the words each command needs to parse at all
 REQUIRED = {
@@ -84,7 +85,8 @@ def test_camera_defaults_to_the_tellos_everywhere() -> None:
 
 def test_map_build_and_slam_share_the_marker_and_estimator_options() -> None:
     shared = (
-        "dictionary", "marker_size", "marker_sizes", "border_margin", "origin", "origin_mount", "floor", "bridge_gaps"
+        "dictionary", "marker_size", "marker_sizes", "border_margin", "origin", "origin_mount", "floor", "bridge_gaps",
+        "no_heading", "tof",
     )
     build, slam = vars(parse("map build")), vars(parse("slam"))
     assert {k: build[k] for k in shared} == {k: slam[k] for k in shared}
@@ -98,6 +100,11 @@ def test_map_build_and_slam_share_the_marker_and_estimator_options() -> None:
     for command in ("map build", "slam"):
         assert estimator_settings(parse(command))["use_heading"] is True
         assert estimator_settings(parse(command, "--no-heading"))["use_heading"] is False
+        # the ToF height only when asked, and only over a floor origin's floor
+        assert estimator_settings(parse(command))["use_tof"] is False
+        assert estimator_settings(parse(command, "--tof"))["use_tof"] is True
+        with pytest.raises(ConfigError, match=r"--tof.*--origin-mount floor"):
+            estimator_settings(parse(command, "--tof", "--origin-mount", "wall"))
 
 
 @pytest.mark.parametrize("words", [[], ["--drone", "127.0.0.1", "--replay", "x.mcap"]])

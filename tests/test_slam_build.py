@@ -249,3 +249,11 @@ def test_flight_log_build_uses_video_and_state(tmp_path: Path) -> None:
         assert pose.world_T_cam.distance_to(view(k)) < 0.02
         # body = camera turned back up: level within the views' tilts
         assert pose.world_T_body.distance_to(pose.world_T_cam) < 1e-9
+
+
+def test_the_state_settings_reach_the_estimator() -> None:
+    """map build's state options are the estimator's, by the same names (``--tof``, ``--no-heading``)."""
+    assert BuildConfig().estimator_config().use_tof is False
+    assert BuildConfig().estimator_config().use_heading is True
+    cfg = BuildConfig(use_tof=True, use_heading=False).estimator_config()
+    assert cfg.use_tof is True and cfg.use_heading is False
