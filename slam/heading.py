@@ -16,6 +16,7 @@ Frames: ``internal`` is the graph's (z up: the attitude factor's nav frame), ``i
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -81,7 +82,7 @@ class HeadingFrames:
     def _attitude(self, stamp_ns: int, state: TelloState) -> tuple[np.ndarray, float]:
         sigma = self.config.attitude_sigma_rad
         states = self._states
-        later = next((i for i, s in enumerate(states) if s.stamp_ns > stamp_ns), len(states))
+        later = bisect.bisect_right(states, stamp_ns, key=lambda s: s.stamp_ns)  # the first state after it
         if later >= 1 and (later < len(states) or later >= 2):
             i1 = later if later < len(states) else later - 1
             return carry_attitude(states[i1 - 1], states[i1], stamp_ns, sigma)
