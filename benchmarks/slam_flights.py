@@ -101,16 +101,22 @@ def with_corner_noise(flight: Flight, sigma_px: float, seed: int) -> list[FrameD
     return out
 
 
-def marker_errors(course: Course, markers) -> tuple[dict[int, float], dict[int, float]]:
-    """Position (m) and orientation (rad) error of each estimated marker against the course."""
-    pos, ang = {}, {}
+def _on_course(course: Course, markers) -> list[tuple[int, Transform, Transform]]:
+    """(id, estimated ``world_T_marker``, the course's) of each estimated marker the course has."""
+    out = []
     for m in markers:
         try:
-            t = course.marker(m.marker_id).world_T_marker
+            out.append((m.marker_id, m.world_T_marker, course.marker(m.marker_id).world_T_marker))
         except KeyError:
             continue
-        pos[m.marker_id] = float(np.linalg.norm(m.world_T_marker.t - t.t))
-        ang[m.marker_id] = float(m.world_T_marker.angle_to(t))
+    return out
+
+
+def marker_errors(course: Course, markers) -> tuple[dict[int, float], dict[int, float]]:
+    """Position (m) and orientation (rad) error of each estimated marker against the course."""
+    pairs = _on_course(course, markers)
+    pos = {i: float(np.linalg.norm(est.t - true.t)) for i, est, true in pairs}
+    ang = {i: float(est.angle_to(true)) for i, est, true in pairs}
     return pos, ang
 
 
@@ -120,15 +126,11 @@ def map_scale(course: Course, markers) -> float:
     than three markers of the course."""
     from tellonav.tools.evaluation import umeyama
 
-    pairs = []
-    for m in markers:
-        try:
-            pairs.append((m.world_T_marker.t, course.marker(m.marker_id).world_T_marker.t))
-        except KeyError:
-            continue
+    pairs = _on_course(course, markers)
     if len(pairs) < 3:
         return math.nan
-    est, ref = (np.array([p[i] for p in pairs], dtype=np.float64) for i in (0, 1))
+    est = np.array([e.t for _, e, _ in pairs], dtype=np.float64)
+    ref = np.array([t.t for _, _, t in pairs], dtype=np.float64)
     return 1.0 / float(umeyama(est, ref, True)[2])
 
 
