@@ -83,8 +83,9 @@ class HeadingFrames:
         sigma = self.config.attitude_sigma_rad
         states = self._states
         later = bisect.bisect_right(states, stamp_ns, key=lambda s: s.stamp_ns)  # the first state after it
-        if later >= 1 and (later < len(states) or later >= 2):
-            i1 = later if later < len(states) else later - 1
+        # the two either side of it, or the last two before it
+        i1 = min(later, len(states) - 1)
+        if i1 >= 1:
             return carry_attitude(states[i1 - 1], states[i1], stamp_ns, sigma)
         return world_R_body(state), sigma
 
@@ -113,17 +114,11 @@ class HeadingFrames:
         if w is None or stamp_ns - w.start_ns >= cfg.heading_window_ns:
             j = 0 if w is None else w.index + 1
             key = factors.heading_key(j)
-            internal_R_imu = _yaw_only(internal_T_cam.R @ imu_R_cam.T)
-            values.insert(key, factors.to_pose3(Transform(internal_R_imu, np.zeros(3))))
+            internal_T_imu = factors.to_pose3(Transform(_yaw_only(internal_T_cam.R @ imu_R_cam.T), np.zeros(3)))
+            values.insert(key, internal_T_imu)
             if w is None:  # the first: only its tilt and position held, its yaw is the markers'
                 sig = np.array([_TILT_SIGMA_RAD, _TILT_SIGMA_RAD, 1e3] + [_POSITION_SIGMA_M] * 3)
-                graph.add(
-                    gtsam.PriorFactorPose3(
-                        key,
-                        factors.to_pose3(Transform(internal_R_imu, np.zeros(3))),
-                        gtsam.noiseModel.Diagonal.Sigmas(sig),
-                    )
-                )
+                graph.add(gtsam.PriorFactorPose3(key, internal_T_imu, gtsam.noiseModel.Diagonal.Sigmas(sig)))
             else:  # the yaw drifts between windows; tilt and position as tight as the first's
                 drift = cfg.heading_drift_radps * max(stamp_ns - w.start_ns, 0) * 1e-9
                 sig = np.array([_TILT_SIGMA_RAD, _TILT_SIGMA_RAD, max(drift, 1e-6)] + [_POSITION_SIGMA_M] * 3)
