@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam.config import EstimatorConfig
+from slam.projection import UP
 from tellonav.geometry import Transform, adjoint, so3_exp, so3_log
 from tellonav.messages import TelloState
 
@@ -148,7 +149,7 @@ def levelled(internal_T_cam: Transform, up_cam: np.ndarray) -> Transform:
     """``internal_T_cam`` turned (about its own centre, by the smallest rotation) so that the graph's up
     (internal z) seen from the camera is ``up_cam``: the state's gravity, which is good to about half a
     degree, in place of the tilt the corners gave; the heading is kept."""
-    u_est = internal_T_cam.R.T @ np.array([0.0, 0.0, 1.0])
+    u_est = internal_T_cam.R.T @ UP
     u = np.asarray(up_cam, dtype=np.float64) / np.linalg.norm(up_cam)
     axis = np.cross(u, u_est)
     s, c = float(np.linalg.norm(axis)), float(np.dot(u, u_est))
@@ -207,9 +208,9 @@ class MotionFilter:
             return
         world_R_body0, sigma0 = self.attitude_at(stamp_ns, state)
         # the dead reckoning starts from the state's tilt: the corners of a frame whose last marker is
-        # leaving the view put its tilt 2-4 deg off, which over a metre and a half flown blind is 5-10 cm
-        # of height (the robustness matrix's floor loops, markers after a gap 9-12 cm too high)
-        up_cam = self.body_T_cam.R.T @ (world_R_body0.T @ np.array([0.0, 0.0, 1.0]))
+        # leaving the view can put its tilt 2-4 deg off, which over a metre and a half flown blind is
+        # 5-10 cm of height
+        up_cam = self.body_T_cam.R.T @ (world_R_body0.T @ UP)
         start = Track(stamp_ns, levelled(internal_T_cam, up_cam), covariance, frame_index)
         self._coast = _Coast(start, world_R_body0, sigma0, np.zeros(3), stamp_ns)
 
