@@ -17,7 +17,7 @@ and two diagnostics that tell per-frame localisation noise from map-shape error:
   corners allow with a perfect trajectory;
 * the dead-reckoning limit (``dead_reckoning_limit``): across each gap with no marker in view, the
   state's velocity integrated in the TRUE attitude: the error it leaves the markers first seen after
-  the gaps, which no estimator can take out without a loop (or, in height, ``--floor``).
+  the gaps, which no estimator can take out without a loop (or, in height, ``--floor`` or ``--tof``).
 Corner errors against the true projection (mean inward bias, RMS) and the estimator's own corner sigma
 are printed beside them. ATE: RMSE of ``world_T_cam`` positions, in the origin marker's world, no
 alignment; map: mean marker position error. Median over seeds, and the worst seed. Beside them the
@@ -277,8 +277,8 @@ def dead_reckoning_limit(
     TRUE attitude. The errors (room frame, m) add up from segment to segment; a segment that sees a
     marker seen before starts again from zero (the map places it). Returns the mean over the markers of
     the error their first segment starts with, the number of gaps, and the median gap's error. Without a
-    loop, no estimator places those markers better from these readings: the matrix's states carry no
-    ToF height, and only ``--floor`` holds the vertical."""
+    loop, no estimator places those markers better from these readings; in height, ``--floor`` and
+    ``--tof`` can."""
     stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
     if not len(frames):
         return math.nan, 0, math.nan

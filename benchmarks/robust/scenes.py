@@ -284,8 +284,8 @@ def states(flight: Flight, rng: np.random.Generator) -> list[TelloLikeState]:
         deg = [round(math.degrees(a) + rng.normal(0, 0.2)) for a in (roll, pitch, yaw)]
         vel = tuple(round(10.0 * v) / 10.0 for v in v_body)
         r, p, y = (math.radians(d) for d in deg)
-        down_z = -R[2, 2]  # the body's down axis, world z component
-        tof = T[2, 3] / max(-down_z, 1e-3) if down_z < 0 else 0.0
+        cos_tilt = R[2, 2]  # body up against world up: the range along the body's down axis is z / cos
+        tof = T[2, 3] / max(cos_tilt, 1e-3) if cos_tilt > 0 else 0.0
         tof_m = round(100.0 * tof + tof_rng.normal(0, 1.0)) / 100.0
         out.append(TelloLikeState(k * STATE_PERIOD_NS, r, p, y, (vel[0], vel[1], vel[2]), tof_m))
     return out
